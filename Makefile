@@ -1,0 +1,29 @@
+# The README's two commands: `make run` and `make test`. Both create .venv and install
+# the project into it on a fresh machine; the stamp makes that a no-op afterwards.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+OUT ?= runs/latest
+
+.PHONY: run test bench reproduce clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(PY) -m experiments.reproduce_paper --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) -m bench.bench_core --out bench/results.json
+
+reproduce: $(STAMP)
+	$(PY) -m experiments.reproduce_paper --out $(OUT)
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

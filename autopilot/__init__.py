@@ -1,0 +1,1 @@
+"""quadpilot autopilot: estimation, LQR control, mixing and ground-station links."""

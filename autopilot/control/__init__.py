@@ -1,0 +1,1 @@
+"""Control: hover linearisation, LQR design, the tracking law, trajectories and feedforward."""

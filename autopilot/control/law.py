@@ -1,0 +1,75 @@
+# law.py - the LQR tracking law u = u_ff - K (X - X_ref)
+"""The state-feedback law and its start-up design.
+
+Errors are formed the way the linear model assumes them: angle errors wrapped to
+(-pi, pi] (a reference yaw of +179 deg and a measured -179 deg differ by 2 deg, not
+358), and horizontal position and velocity errors rotated into the yaw-aligned frame,
+in which the hover linearisation holds for any heading. At yaw 0 that rotation is the
+identity, so the paper's controller is reproduced exactly.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.control.config import ControllerConfig
+from autopilot.control.linear_model import hover_linearization
+from autopilot.control.lqr import (LqrDesign, UnstableLoopError, design_lqr,
+                                   discrete_spectral_radius, minimum_stable_rate_hz)
+from autopilot.messages import Setpoint
+from autopilot.vehicle.params import VehicleParams
+
+__all__ = ["LqrController", "design_controller"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+class LqrController:
+    """u = u_ff - K e with e = X - X_ref, wrapped and yaw-aligned.
+
+    Parameters
+    ----------
+    K : (4, 12) gain on [Px..r] giving [T, tau_phi, tau_theta, tau_psi] [N, N m].
+    """
+
+    def __init__(self, K: np.ndarray):
+        self.K = np.array(K, dtype=float)
+        self._e = np.empty(12)
+
+    def error(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """Tracking error X - X_ref in the controller's frame (reuses one buffer)."""
+        e = np.subtract(x, x_ref, out=self._e)
+        # Wrap the three angle errors to (-pi, pi].
+        e[6:9] = np.pi - np.mod(np.pi - e[6:9], _TWO_PI)
+        yaw = x[8]
+        if yaw != 0.0:
+            c, s = math.cos(yaw), math.sin(yaw)
+            ex, ey, evx, evy = e[0], e[1], e[3], e[4]
+            e[0], e[1] = c * ex + s * ey, -s * ex + c * ey
+            e[3], e[4] = c * evx + s * evy, -s * evx + c * evy
+        return e
+
+    def update(self, x: np.ndarray, setpoint: Setpoint) -> np.ndarray:
+        """Thrust and torques [N, N m, N m, N m] for state `x` tracking `setpoint`."""
+        return setpoint.u_ff - self.K @ self.error(x, setpoint.x_ref)
+
+
+def design_controller(vehicle: VehicleParams, config: ControllerConfig,
+                      ) -> tuple[LqrController, LqrDesign]:
+    """Design K at hover and refuse a loop rate at which the sampled loop is unstable.
+
+    Stability is checked for the loop as flown: zero-order hold at ``config.rate_hz``
+    with the vehicle's motor lag.
+    """
+    a, b = hover_linearization(vehicle)
+    design = design_lqr(a, b, config.Q, config.R)
+    tau = vehicle.motor_time_constant_s
+    radius = discrete_spectral_radius(a, b, design.K, config.rate_hz, tau)
+    if radius >= 1.0:
+        need = minimum_stable_rate_hz(a, b, design.K, tau)
+        raise UnstableLoopError(
+            f"control loop at {config.rate_hz:g} Hz is unstable with these Q, R and a "
+            f"{tau * 1e3:g} ms motor lag (spectral radius {radius:.3f}); "
+            f"it needs more than {need:.0f} Hz")
+    return LqrController(design.K), design

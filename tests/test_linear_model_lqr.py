@@ -1,0 +1,125 @@
+"""Hover linearisation against the plant, and the LQR design's checks."""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.control.config import load_controller
+from autopilot.control.law import LqrController, design_controller
+from autopilot.control.linear_model import hover_linearization
+from autopilot.control.lqr import (UnstableLoopError, design_lqr, discrete_spectral_radius,
+                                   minimum_stable_rate_hz)
+from autopilot.messages import Setpoint
+from autopilot.vehicle.frames import euler_to_quat, quat_to_euler
+from autopilot.vehicle.params import load_vehicle
+from sitl.dynamics import PlantConstants, state_derivative
+
+P = load_vehicle()
+CFG = load_controller()
+
+
+def _rotor_speeds(wrench):
+    # omega^2 from the paper's mixer, inverted without limits (tiny perturbations only)
+    cT, cQ, d = P.thrust_coeff, P.torque_coeff, P.arm_length_m
+    m = np.array([[cT, cT, cT, cT], [0, d * cT, 0, -d * cT],
+                  [-d * cT, 0, d * cT, 0], [-cQ, cQ, -cQ, cQ]])
+    return np.sqrt(np.linalg.solve(m, wrench))
+
+
+def paper_state_derivative(X, u):
+    """dX/dt of the 12-state paper model, computed through the quaternion plant."""
+    c = PlantConstants(P)
+    q = euler_to_quat(*X[6:9])
+    x13 = [*X[0:6], *q, *X[9:12]]
+    w = _rotor_speeds(np.array([P.hover_thrust_n + u[0], *u[1:]]))
+    d = state_derivative(x13, list(w), c)
+    # Euler rates: numerical derivative of the Euler angles along the quaternion rate
+    h = 1e-7
+    qd = np.array(d[6:10])
+    e_plus = quat_to_euler(tuple(np.array(q) + h * qd))
+    e_minus = quat_to_euler(tuple(np.array(q) - h * qd))
+    euler_rate = (np.array(e_plus) - np.array(e_minus)) / (2 * h)
+    return np.array([*d[0:6], *euler_rate, *d[10:13]])
+
+
+def test_hand_derived_a_b_match_numerical_jacobian_of_the_plant():
+    # GIVEN hover at 10 m, and the plant's derivative as a function of (X, u)
+    a, b = hover_linearization(P)
+    x0 = np.zeros(12)
+    x0[2] = 10.0
+    u0 = np.zeros(4)
+    eps = 1e-6
+    a_num = np.column_stack([(paper_state_derivative(x0 + eps * e, u0)
+                              - paper_state_derivative(x0 - eps * e, u0)) / (2 * eps)
+                             for e in np.eye(12)])
+    b_num = np.column_stack([(paper_state_derivative(x0, u0 + eps * e)
+                              - paper_state_derivative(x0, u0 - eps * e)) / (2 * eps)
+                             for e in np.eye(4)])
+    # THEN they agree entry by entry
+    np.testing.assert_allclose(a_num, a, atol=1e-5)
+    np.testing.assert_allclose(b_num, b, rtol=1e-5, atol=1e-5)
+    assert a[3, 7] == 9.8 and a[4, 6] == -9.8 and b[5, 0] == pytest.approx(1 / 0.468)
+
+
+def test_lqr_gain_solves_the_riccati_equation_and_stabilises():
+    a, b = hover_linearization(P)
+    d = design_lqr(a, b, CFG.Q, CFG.R)
+    assert d.riccati_residual < 1e-10
+    # K = R^-1 B' S, and the closed loop's eigenvalues are those reported, all stable
+    np.testing.assert_allclose(d.K, np.linalg.solve(CFG.R, b.T @ d.S), atol=1e-9)
+    eig = np.linalg.eigvals(a - b @ d.K)
+    assert np.all(eig.real < 0)
+    np.testing.assert_allclose(np.sort_complex(eig), np.sort_complex(d.eigenvalues), atol=1e-6)
+    # z loop by hand: scalar LQR on (z, vz) with thrust: k_z = sqrt(q_z / r_T) = sqrt(1000)
+    assert d.K[0, 2] == pytest.approx(math.sqrt(10 / 0.01), rel=1e-9)
+
+
+def test_sampled_loop_needs_about_110_hz_and_141_with_motor_lag():
+    # The paper's K: continuous design, sampled with a zero-order hold
+    a, b = hover_linearization(P)
+    k = design_lqr(a, b, CFG.Q, CFG.R).K
+    assert 100 < minimum_stable_rate_hz(a, b, k) < 120
+    assert 130 < minimum_stable_rate_hz(a, b, k, 0.02) < 150
+    assert discrete_spectral_radius(a, b, k, 250.0, 0.02) < 1.0
+    assert discrete_spectral_radius(a, b, k, 100.0, 0.02) > 1.0
+
+
+def test_controller_refuses_an_unstable_loop_rate():
+    from dataclasses import replace
+    with pytest.raises(UnstableLoopError, match="needs more than 14[01] Hz"):
+        design_controller(P, replace(CFG, rate_hz=100.0))
+
+
+def _controller():
+    return design_controller(P, CFG)[0]
+
+
+def test_angle_errors_are_wrapped():
+    # GIVEN measured yaw +179 deg and reference -179 deg
+    c = _controller()
+    x, xr = np.zeros(12), np.zeros(12)
+    x[8], xr[8] = math.radians(179), math.radians(-179)
+    # THEN the yaw error is -2 deg, not 358 deg
+    assert c.error(x, xr)[8] == pytest.approx(math.radians(-2))
+
+
+def test_law_is_the_same_at_any_heading_in_the_yaw_frame():
+    # GIVEN a 1 m position error straight ahead of the vehicle at yaw 0 and at yaw 90 deg
+    c = _controller()
+    sp = Setpoint(0.0, np.zeros(12), np.array([P.hover_thrust_n, 0, 0, 0]))
+    x0 = np.zeros(12)
+    x0[0] = -1.0                      # reference 1 m East of a vehicle facing East
+    x90 = np.zeros(12)
+    x90[1], x90[8] = -1.0, math.pi / 2  # reference 1 m North of a vehicle facing North
+    sp90 = Setpoint(0.0, np.r_[np.zeros(8), math.pi / 2, np.zeros(3)], sp.u_ff)
+    # THEN both command the same thrust and the same (nose-down) pitch torque
+    np.testing.assert_allclose(c.update(x90, sp90), c.update(x0, sp), atol=1e-12)
+    assert c.update(x0, sp)[2] > 0
+
+
+def test_law_is_u_ff_minus_k_e():
+    c = LqrController(np.arange(48.0).reshape(4, 12))
+    x = np.linspace(0.01, 0.12, 12)
+    x[8] = 0.0
+    sp = Setpoint(0.0, np.zeros(12), np.array([1.0, 2.0, 3.0, 4.0]))
+    np.testing.assert_allclose(c.update(x, sp), sp.u_ff - c.K @ x)
