@@ -62,7 +62,9 @@ def state_derivative(x, w, c: PlantConstants) -> list[float]:
     """dx/dt for state `x` (13 floats) and rotor speeds `w` (4 floats) [rad/s]."""
     _, _, z, vx, vy, vz, qw, qx, qy, qz, p, q, r = x
     w1, w2, w3, w4 = w
-    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    # Signed squares: a real motor never reverses (MotorModel clamps at 0), but the
+    # paper's idealised actuators may ask for negative thrust, and then it reverses.
+    s1, s2, s3, s4 = w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4)
     thrust_per_m = c.cT * (s1 + s2 + s3 + s4) / c.m
     # Thrust direction: third column of the body-to-world rotation.
     ax = 2.0 * (qx * qz + qw * qy) * thrust_per_m - c.drag_per_m * vx
@@ -101,9 +103,9 @@ def rk4_step(x: list[float], omega_rad_s: list[float], omega_cmd_rad_s: list[flo
     motor lag adds no integration error. Returns (x_next, omega_next).
     """
     cmd = motors.clamp(omega_cmd_rad_s)
-    w_half, w_full = motors.half_and_full_step(omega_rad_s, cmd)
+    w_start, w_half, w_full = motors.stage_speeds(omega_rad_s, cmd)
     h2 = 0.5 * dt_s
-    k1 = state_derivative(x, omega_rad_s, c)
+    k1 = state_derivative(x, w_start, c)
     k2 = state_derivative([xi + h2 * ki for xi, ki in zip(x, k1)], w_half, c)
     k3 = state_derivative([xi + h2 * ki for xi, ki in zip(x, k2)], w_half, c)
     k4 = state_derivative([xi + dt_s * ki for xi, ki in zip(x, k3)], w_full, c)

@@ -1,8 +1,8 @@
 # motors.py - first-order rotor-speed lag with saturation
 """Motor model: each rotor follows its speed command through a first-order lag.
 
-The command is first clamped to [0, omega_max] (a motor cannot reverse or exceed its
-top speed); the lag is integrated exactly, omega(t) = c + (omega0 - c) exp(-t / tau),
+The command is first clamped to [omega_min, omega_max] (a real motor neither reverses,
+omega_min = 0, nor exceeds its top speed); the lag is integrated exactly, omega(t) = c + (omega0 - c) exp(-t / tau),
 so the update is exact for a command held over a step and never overshoots.
 """
 from __future__ import annotations
@@ -19,13 +19,17 @@ class MotorModel:
     ----------
     time_constant_s : motor time constant tau [s]; 0 makes the rotors follow at once.
     omega_max_rad_s : top rotor speed [rad/s].
+    omega_min_rad_s : lowest rotor speed [rad/s]; 0 for a real motor, -inf only for the
+        paper's idealised reversible actuators.
     dt_s : physics step [s]; the decay factors for a full and a half step are precomputed
         because RK4 needs the rotor speed at the middle of the step too.
     """
 
-    __slots__ = ("omega_max_rad_s", "decay_full", "decay_half")
+    __slots__ = ("omega_min_rad_s", "omega_max_rad_s", "decay_full", "decay_half")
 
-    def __init__(self, time_constant_s: float, omega_max_rad_s: float, dt_s: float):
+    def __init__(self, time_constant_s: float, omega_max_rad_s: float, dt_s: float,
+                 omega_min_rad_s: float = 0.0):
+        self.omega_min_rad_s = omega_min_rad_s
         self.omega_max_rad_s = omega_max_rad_s
         if time_constant_s > 0.0:
             self.decay_full = math.exp(-dt_s / time_constant_s)
@@ -35,12 +39,17 @@ class MotorModel:
 
     def clamp(self, omega_cmd_rad_s) -> list[float]:
         """Commands saturated to what the motors can reach [rad/s]."""
-        top = self.omega_max_rad_s
-        return [0.0 if w < 0.0 else (top if w > top else w) for w in omega_cmd_rad_s]
+        lo, hi = self.omega_min_rad_s, self.omega_max_rad_s
+        return [lo if w < lo else (hi if w > hi else w) for w in omega_cmd_rad_s]
 
-    def half_and_full_step(self, omega_rad_s, omega_cmd_rad_s):
-        """Rotor speeds half a step and a full step later, for clamped commands [rad/s]."""
+    def stage_speeds(self, omega_rad_s, omega_cmd_rad_s):
+        """Rotor speeds at the start, middle and end of a step, for clamped commands.
+
+        Instantaneous motors (time constant 0) are at their command for the whole step.
+        """
+        if self.decay_full == 0.0:
+            return omega_cmd_rad_s, omega_cmd_rad_s, omega_cmd_rad_s
         dh, df = self.decay_half, self.decay_full
         half = [c + (w - c) * dh for w, c in zip(omega_rad_s, omega_cmd_rad_s)]
         full = [c + (w - c) * df for w, c in zip(omega_rad_s, omega_cmd_rad_s)]
-        return half, full
+        return omega_rad_s, half, full
