@@ -38,9 +38,12 @@ class MotorModel:
             self.decay_full = self.decay_half = 0.0
 
     def clamp(self, omega_cmd_rad_s) -> list[float]:
-        """Commands saturated to what the motors can reach [rad/s]."""
+        """Commands saturated to what the motors can reach [rad/s], as plain floats.
+
+        (A numpy scalar let into the state would make every later RK4 step ~5x slower.)
+        """
         lo, hi = self.omega_min_rad_s, self.omega_max_rad_s
-        return [lo if w < lo else (hi if w > hi else w) for w in omega_cmd_rad_s]
+        return [lo if w < lo else (hi if w > hi else float(w)) for w in omega_cmd_rad_s]
 
     def stage_speeds(self, omega_rad_s, omega_cmd_rad_s):
         """Rotor speeds at the start, middle and end of a step, for clamped commands.

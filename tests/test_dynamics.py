@@ -129,3 +129,13 @@ def test_rotor_command_saturates_at_max_and_zero():
     assert motors.clamp([1000.0, -5.0, 877.0, 300.0]) == [877.0, 0.0, 877.0, 300.0]
     _, w = rk4_step(hover_state((0, 0, 5.0)), [0.0] * 4, [2000.0] * 4, DT, C, motors)
     assert w == [877.0] * 4
+
+
+def test_idealised_reversible_rotor_pushes_down():
+    # The paper's ideal actuators may ask for negative thrust: a rotor at -w gives -cT w^2
+    motors = MotorModel(0.0, math.inf, DT, omega_min_rad_s=-math.inf)
+    x = hover_state((0, 0, 100.0))
+    _, w = rk4_step(x, [0.0] * 4, [-300.0] * 4, DT, C, motors)
+    assert w == [-300.0] * 4
+    d = state_derivative(x, w, C)
+    assert d[5] == pytest.approx(-4 * 2.98e-6 * 300.0 ** 2 / 0.468 - 9.8)

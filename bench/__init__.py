@@ -1,0 +1,1 @@
+"""Speed benchmarks (`make bench`): each prints its figures and writes them to JSON."""

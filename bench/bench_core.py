@@ -1,0 +1,111 @@
+# bench_core.py - speed of the core: plant step, control law, and an in-process flight
+"""Benchmark the pure-algorithm hot path.
+
+Prints medians over repeated batches (the machines are shared and noisy, so a single
+absolute time means little) and writes them to a JSON file:
+  plant_rk4_step_us     one 1 kHz RK4 step of the nonlinear plant with motor lag
+  control_law_us        u = u_ff - K (X - X_ref), wrapped and yaw-aligned
+  mixer_us              inverse mixer with desaturation check
+  setpoint_us           trajectory flat outputs + flatness feedforward
+  control_cycle_us      setpoint + law + mixer, what one 250 Hz control step costs
+  inprocess_real_time_factor  simulated / wall time of a 60 s flight, 1 kHz physics,
+                        250 Hz control (the ceiling for the MAVLink lockstep figure)
+
+    python -m bench.bench_core --out runs/bench_core.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.control.config import load_controller
+from autopilot.control.flatness import setpoint_from_flat
+from autopilot.control.law import design_controller
+from autopilot.vehicle.mixer import InverseMixer
+from autopilot.vehicle.params import load_vehicle
+from experiments.inprocess import fly, paper_state
+from experiments.reproduce_paper import quadpilot_trajectory
+from sitl.dynamics import PlantConstants, hover_state, rk4_step
+from sitl.motors import MotorModel
+
+REPEATS = 7
+
+
+def median_us(fn, calls: int, repeats: int = REPEATS) -> float:
+    """Median over `repeats` batches of the mean time of one call [us]."""
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        samples.append((time.perf_counter() - t0) / calls * 1e6)
+    return statistics.median(samples)
+
+
+def run() -> dict:
+    vehicle = load_vehicle()
+    config = load_controller()
+    consts = PlantConstants(vehicle)
+    motors = MotorModel(vehicle.motor_time_constant_s, vehicle.rotor_speed_max_rad_s, 1e-3)
+    x = hover_state((0.0, 0.0, 5.0))
+    w = [vehicle.hover_rotor_speed_rad_s] * 4
+    w_cmd = [vehicle.hover_rotor_speed_rad_s + 5.0] * 4
+    controller, _ = design_controller(vehicle, config)
+    mixer = InverseMixer(vehicle)
+    traj, t_circle, _ = quadpilot_trajectory()
+    t_probe = t_circle + 30.0
+    X = paper_state(x)
+
+    def setpoint():
+        return setpoint_from_flat(traj.flat(t_probe), vehicle, time_s=t_probe)
+
+    sp = setpoint()
+
+    def cycle():
+        mixer.mix(controller.update(X, setpoint()))
+
+    figures = {
+        "plant_rk4_step_us": median_us(lambda: rk4_step(x, w, w_cmd, 1e-3, consts, motors), 5000),
+        "control_law_us": median_us(lambda: controller.update(X, sp), 5000),
+        "mixer_us": median_us(lambda: mixer.mix(np.array([4.6, 0.01, -0.01, 0.001])), 5000),
+        "setpoint_us": median_us(setpoint, 5000),
+        "control_cycle_us": median_us(cycle, 5000),
+    }
+    flight_s, walls = 60.0, []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        fly(vehicle, controller,
+            lambda t: setpoint_from_flat(traj.flat(t), vehicle, time_s=t),
+            hover_state(), flight_s, physics_hz=1000.0, control_hz=config.rate_hz)
+        walls.append(time.perf_counter() - t0)
+    figures["inprocess_flight_s"] = flight_s
+    figures["inprocess_wall_s_median"] = statistics.median(walls)
+    figures["inprocess_real_time_factor"] = flight_s / statistics.median(walls)
+    figures["machine"] = {"python": platform.python_version(), "processor": platform.machine(),
+                          "numpy": np.__version__}
+    return figures
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="Benchmark the core hot path.")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench_core.json"))
+    args = parser.parse_args(argv)
+    figures = run()
+    for key, value in figures.items():
+        if isinstance(value, float):
+            print(f"{key:30s} {value:10.2f}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(figures, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
