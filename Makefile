@@ -20,7 +20,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) -m bench.bench_core --out bench/results.json
+	$(PY) -m bench.bench_core --out runs/bench_core.json
 
 reproduce: $(STAMP)
 	$(PY) -m experiments.reproduce_paper --out $(OUT)
