@@ -165,7 +165,6 @@ def plot(results: dict, path: Path) -> None:
         ax.axvline(results[name]["steady_from_s"], color="grey", lw=0.8, ls=":")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("true - reference [m]")
-        ax.set_yscale("symlog", linthresh=1e-3)  # 10 m divergence and 1e-5 m tracking
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
