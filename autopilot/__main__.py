@@ -1,0 +1,63 @@
+# __main__.py - `python -m autopilot`: the autopilot process
+"""Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--instance N]"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from autopilot.app import Autopilot, AutopilotConfig
+from autopilot.config import CONFIG_DIR, ConfigError
+from autopilot.control.config import load_controller
+from autopilot.control.lqr import UnstableLoopError
+from autopilot.estimation.complementary import load_estimator_config
+from autopilot.links.gcs_link import default_gcs_urls
+from autopilot.vehicle.params import load_vehicle
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m autopilot", description=(
+        "quadpilot autopilot: estimator, LQR and mixer behind PX4's simulator API, "
+        "serving ground stations over MAVLink"))
+    parser.add_argument("--config", type=Path, default=CONFIG_DIR,
+                        help="folder with vehicle.toml, controller.toml, estimator.toml")
+    parser.add_argument("--sim", default=None,
+                        help="simulator link, udp:HOST:PORT (default udp:127.0.0.1:4560+N)")
+    parser.add_argument("--gcs", action="append", default=None, metavar="URL",
+                        help="ground-station link, any pymavlink connection string; "
+                             "repeatable (default udpout:127.0.0.1:14550 and :14540+N)")
+    parser.add_argument("--instance", type=int, default=0,
+                        help="vehicle instance N: system id N+1, ports as PX4 SITL")
+    args = parser.parse_args(argv)
+    if not 0 <= args.instance < 100:
+        parser.error("--instance must be 0..99")
+    try:
+        cfg = AutopilotConfig(
+            vehicle=load_vehicle(args.config / "vehicle.toml"),
+            controller=load_controller(args.config / "controller.toml"),
+            estimator=load_estimator_config(args.config / "estimator.toml"),
+            sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
+            gcs_urls=args.gcs or default_gcs_urls(args.instance),
+            system_id=args.instance + 1)
+        autopilot = Autopilot(cfg)
+    except (ConfigError, UnstableLoopError, ValueError) as e:
+        print(f"autopilot: {e}", file=sys.stderr)
+        return 2
+
+    def stop(*_):
+        autopilot.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
+          f"ground stations {', '.join(cfg.gcs_urls)}", file=sys.stderr)
+    try:
+        autopilot.run()
+    finally:
+        autopilot.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

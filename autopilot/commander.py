@@ -1,0 +1,225 @@
+# commander.py - arming, flight modes, commands and the landed state (no I/O)
+"""The vehicle's state machine: what the pilot asked for and what is allowed.
+
+Commands arrive as (command id, params) from COMMAND_LONG or COMMAND_INT and each gets
+one MAV_RESULT (the app sends the COMMAND_ACK). Refusals say why in a status text.
+Unused parameters may be NaN (MAVSDK sends them so). Flight logic runs on the
+simulated clock passed in as `t_s`.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from autopilot.links.mavlink import mavlink
+from autopilot.messages import StateEstimate
+from autopilot.modes import FlightMode, mode_from_custom
+from autopilot.navigator import Navigator
+
+__all__ = ["Commander", "FORCE_DISARM_MAGIC"]
+
+FORCE_DISARM_MAGIC = 21196   # param2 of ARM_DISARM that overrides the checks (MAVLink spec)
+LANDED_HEIGHT_M = 0.15       # above home, with ...
+LANDED_SPEED_M_S = 0.15      # ... this little speed, for ...
+LANDED_TIME_S = 1.0          # ... this long: on the ground
+AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
+AUTO_DISARM_S = 2.0          # after landing (PX4's COM_DISARM_LAND)
+IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
+IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
+
+MAV = mavlink
+
+
+class Commander:
+    """Arming state, flight mode and landed state; turns commands into navigator actions.
+
+    Parameters
+    ----------
+    navigator : the reference source it switches.
+    make_executor : builds a mission executor from (items, origin) when a mission starts.
+    """
+
+    def __init__(self, navigator: Navigator, make_executor: Callable):
+        self.nav = navigator
+        self.make_executor = make_executor
+        self.armed = False
+        self.mode = FlightMode.AUTO_LOITER
+        self.on_ground = True
+        self.home_set = False
+        self.mission_items: tuple = ()
+        self.origin = None                 # the estimator's geodetic origin, once known
+        self.status = deque(maxlen=32)     # (MAV_SEVERITY, text) for STATUSTEXT
+        self._estimate: StateEstimate | None = None
+        self._still_since: float | None = None
+        self._landed_at: float | None = None
+        self._pending_takeoff_alt: float | None = None
+
+    # -- what the rest of the autopilot reads -------------------------------------
+    @property
+    def landed_state(self) -> int:
+        if self.on_ground:
+            return MAV.MAV_LANDED_STATE_ON_GROUND
+        if self.nav.landing or self.nav.mission_landing:
+            return MAV.MAV_LANDED_STATE_LANDING
+        if self.mode is FlightMode.AUTO_TAKEOFF:
+            return MAV.MAV_LANDED_STATE_TAKEOFF
+        return MAV.MAV_LANDED_STATE_IN_AIR
+
+    def motors_idle(self, t_s: float) -> bool:
+        """Armed on the ground and not about to climb: spin at idle, do not run the LQR.
+
+        Looks IDLE_LOOKAHEAD_S ahead, so a takeoff starting from rest spools up at once.
+        """
+        if not (self.armed and self.on_ground):
+            return False
+        ahead = self.nav.peek(t_s + IDLE_LOOKAHEAD_S)
+        return ahead is None or ahead.position_m[2] <= self.nav.home_m[2] + IDLE_CLIMB_M
+
+    def say(self, severity: int, text: str) -> None:
+        self.status.append((severity, text))
+
+    # -- commands -------------------------------------------------------------------
+    def handle_command(self, command: int, params: list[float], t_s: float) -> int:
+        """Act on one command; returns its MAV_RESULT."""
+        handler = {
+            MAV.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
+            MAV.MAV_CMD_NAV_TAKEOFF: self._takeoff,
+            MAV.MAV_CMD_NAV_LAND: lambda p, t: self.set_mode(FlightMode.AUTO_LAND, t),
+            MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                lambda p, t: self.set_mode(FlightMode.AUTO_RTL, t),
+            MAV.MAV_CMD_MISSION_START: lambda p, t: self.set_mode(FlightMode.AUTO_MISSION, t),
+            MAV.MAV_CMD_DO_SET_MODE: self._do_set_mode,
+        }.get(command)
+        if handler is None:
+            return MAV.MAV_RESULT_UNSUPPORTED
+        return handler(params, t_s)
+
+    def _arm_disarm(self, p, t_s) -> int:
+        force = _value(p[1]) == FORCE_DISARM_MAGIC
+        if _value(p[0]) == 1.0:
+            return self.arm(t_s)
+        if _value(p[0]) == 0.0:
+            return self.disarm(t_s, force)
+        return MAV.MAV_RESULT_DENIED
+
+    def arm(self, t_s: float) -> int:
+        if self.armed:
+            return MAV.MAV_RESULT_ACCEPTED
+        est = self._estimate
+        if est is None or not est.healthy:
+            self.say(MAV.MAV_SEVERITY_CRITICAL, "Arming denied: estimate not healthy yet")
+            return MAV.MAV_RESULT_TEMPORARILY_REJECTED
+        if not self.on_ground:
+            self.say(MAV.MAV_SEVERITY_CRITICAL, "Arming denied: not on the ground")
+            return MAV.MAV_RESULT_DENIED
+        self.armed = True
+        self.nav.home_m = np.array(est.position_m)
+        self.home_set = True
+        self.say(MAV.MAV_SEVERITY_INFO, "Armed")
+        # A mode chosen while disarmed starts now (PX4: arm in Mission or Takeoff).
+        self._enter(self.mode, t_s)
+        return MAV.MAV_RESULT_ACCEPTED
+
+    def disarm(self, t_s: float, force: bool = False, reason: str = "") -> int:
+        if not self.armed:
+            return MAV.MAV_RESULT_ACCEPTED
+        if not self.on_ground and not force:
+            self.say(MAV.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return MAV.MAV_RESULT_DENIED
+        self.armed = False
+        self.say(MAV.MAV_SEVERITY_INFO, "Disarmed" + (f" ({reason})" if reason else ""))
+        if self.mode in (FlightMode.AUTO_MISSION, FlightMode.AUTO_LAND, FlightMode.AUTO_RTL,
+                         FlightMode.AUTO_TAKEOFF):
+            self.mode = FlightMode.AUTO_LOITER
+        return MAV.MAV_RESULT_ACCEPTED
+
+    def _takeoff(self, p, t_s) -> int:
+        # param7 is the altitude AMSL (PX4); NaN: the default takeoff height.
+        alt_amsl = _value(p[6])
+        if alt_amsl is not None and self.origin is not None:
+            self._pending_takeoff_alt = alt_amsl - self.origin[2] - float(self.nav.home_m[2])
+        else:
+            self._pending_takeoff_alt = None
+        return self.set_mode(FlightMode.AUTO_TAKEOFF, t_s)
+
+    def _do_set_mode(self, p, t_s) -> int:
+        base, main, sub = _value(p[0]), _value(p[1]), _value(p[2])
+        if base is None or not int(base) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main is None:
+            self.say(MAV.MAV_SEVERITY_WARNING, "Mode change denied: use PX4 custom modes")
+            return MAV.MAV_RESULT_DENIED
+        mode = mode_from_custom(int(main), int(sub or 0))
+        if mode is None:
+            self.say(MAV.MAV_SEVERITY_WARNING,
+                     f"Mode change denied: mode {int(main)}/{int(sub or 0)} not supported")
+            return MAV.MAV_RESULT_UNSUPPORTED
+        return self.set_mode(mode, t_s)
+
+    def set_mode(self, mode: FlightMode, t_s: float) -> int:
+        if mode is FlightMode.AUTO_MISSION and not self.mission_items:
+            self.say(MAV.MAV_SEVERITY_WARNING, "Mission denied: no mission uploaded")
+            return MAV.MAV_RESULT_DENIED
+        if mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and not self.armed:
+            self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
+            return MAV.MAV_RESULT_DENIED
+        if mode is self.mode:
+            # Already there: a resent command (MAVLink resends until it sees the ACK)
+            # must not restart the mission or the landing.
+            return MAV.MAV_RESULT_ACCEPTED
+        self.mode = mode
+        if self.armed:
+            self._enter(mode, t_s)
+        return MAV.MAV_RESULT_ACCEPTED
+
+    def _enter(self, mode: FlightMode, t_s: float) -> None:
+        """Give the navigator the source for `mode` (only while armed)."""
+        ground = np.array(self._estimate.position_m) if self.on_ground else None
+        if mode is FlightMode.AUTO_TAKEOFF:
+            self.nav.takeoff(t_s, self._pending_takeoff_alt, ground)
+        elif mode is FlightMode.AUTO_MISSION:
+            self.nav.fly_mission(t_s, self.make_executor(self.mission_items, self.origin,
+                                                         self.nav.home_m), ground)
+        elif mode is FlightMode.AUTO_LAND:
+            self.nav.land(t_s)
+        elif mode is FlightMode.AUTO_RTL:
+            self.nav.return_to_launch(t_s)
+        else:
+            self.nav.hold(t_s, ground)
+        self.say(MAV.MAV_SEVERITY_INFO, f"Mode {mode.label}")
+
+    # -- every cycle -------------------------------------------------------------------
+    def update(self, t_s: float, estimate: StateEstimate) -> None:
+        """Landed detection, auto-disarm, end of takeoff and mission."""
+        self._estimate = estimate
+        if not estimate.healthy:
+            return
+        height = estimate.position_m[2] - float(self.nav.home_m[2])
+        speed = math.sqrt(sum(v * v for v in estimate.velocity_m_s))
+        if self.on_ground:
+            if self.armed and self._landed_at is not None \
+                    and t_s - self._landed_at >= AUTO_DISARM_S:
+                self._landed_at = None
+                self.disarm(t_s, reason="landed")
+            if self.armed and height > AIRBORNE_HEIGHT_M:
+                self.on_ground = False
+                self._still_since = None
+            return
+        ref = self.nav.flat(t_s)
+        descending_to_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3
+        if descending_to_ground and height < LANDED_HEIGHT_M and speed < LANDED_SPEED_M_S:
+            if self._still_since is None:
+                self._still_since = t_s
+            elif t_s - self._still_since >= LANDED_TIME_S:
+                self.on_ground = True
+                self._landed_at = t_s
+                self.say(MAV.MAV_SEVERITY_INFO, "Landed")
+        else:
+            self._still_since = None
+
+
+def _value(x) -> float | None:
+    """A command parameter, or None when it is NaN (unused, as MAVSDK sends it)."""
+    x = float(x)
+    return None if math.isnan(x) else x

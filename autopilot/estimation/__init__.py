@@ -1,0 +1,1 @@
+"""State estimation from the sensor samples only (never the simulator's ground truth)."""

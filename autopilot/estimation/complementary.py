@@ -1,0 +1,275 @@
+# complementary.py - a GPS-aided attitude and position filter (no I/O)
+"""Complementary attitude filter plus per-axis Kalman filters for position and velocity.
+
+Attitude: the gyro is integrated exactly for a rate held over the sample; the tilt is
+pulled toward what the accelerometer says gravity is, after removing the acceleration
+the GPS velocity shows (so a steady turn does not tilt the estimate); the heading is
+pulled toward the magnetometer's, corrected by the site's declination (Mahony-style
+gains). Position and velocity: for each ENU axis a two-state Kalman filter driven by the
+accelerometer rotated into the world, updated by GPS position (with the receiver's
+stated accuracy) and velocity, and by barometric height.
+
+Simple on purpose: no gyro or accelerometer bias states and no GPS latency
+compensation. On the ground it initialises from a level, still vehicle: roll and pitch
+from the accelerometer, heading from the magnetometer, the local origin at the GPS fix.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pymap3d
+
+from autopilot.config import CONFIG_DIR, Limits, load_dataclass, read_toml
+from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
+from autopilot.vehicle.frames import euler_to_quat, quat_to_euler, wrap_pi
+
+__all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_estimator_config"]
+
+# GPS older than this [s] makes the estimate unhealthy.
+GPS_TIMEOUT_S = 1.0
+
+
+def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
+             maximum: float = math.inf, positive: bool = True):
+    return field(metadata={"limits": Limits(f"complementary.{key}", unit, description,
+                                            minimum, maximum, exclusive_minimum=positive)})
+
+
+@dataclass(frozen=True)
+class ComplementaryConfig:
+    """Tuning of the complementary estimator (config/estimator.toml)."""
+
+    accel_noise_m_s2: float = _setting("accel_noise_m_s2", "m/s^2", "accelerometer noise")
+    gps_position_floor_m: float = _setting("gps_position_floor_m", "m",
+                                           "floor under the GPS accuracy")
+    gps_velocity_noise_m_s: float = _setting("gps_velocity_noise_m_s", "m/s",
+                                             "GPS velocity noise")
+    baro_noise_m: float = _setting("baro_noise_m", "m", "barometer noise")
+    tilt_gain_1_s: float = _setting("tilt_gain_1_s", "1/s", "tilt correction gain",
+                                    positive=False)
+    heading_gain_1_s: float = _setting("heading_gain_1_s", "1/s", "heading correction gain",
+                                       positive=False)
+    mag_declination_deg: float = _setting("mag_declination_deg", "deg",
+                                          "magnetic declination", -180.0, 180.0, False)
+    init_time_s: float = _setting("init_time_s", "s", "initialisation time")
+
+
+def load_estimator_config(path: Path | str | None = None) -> ComplementaryConfig:
+    """Read and validate config/estimator.toml (or `path`)."""
+    path = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
+    return load_dataclass(ComplementaryConfig, read_toml(path), path)
+
+
+class _AxisFilter:
+    """Kalman filter of one axis: state (position [m], velocity [m/s])."""
+
+    __slots__ = ("p", "v", "ppp", "ppv", "pvv")
+
+    def __init__(self, p: float, v: float, sigma_p: float, sigma_v: float):
+        self.p, self.v = p, v
+        self.ppp, self.ppv, self.pvv = sigma_p * sigma_p, 0.0, sigma_v * sigma_v
+
+    def predict(self, a: float, dt: float, q_a: float) -> None:
+        self.p += self.v * dt + 0.5 * a * dt * dt
+        self.v += a * dt
+        # P = F P F' + G q G', F = [[1, dt], [0, 1]], G = [dt^2/2, dt]
+        ppp = self.ppp + 2.0 * dt * self.ppv + dt * dt * self.pvv
+        ppv = self.ppv + dt * self.pvv
+        self.ppp = ppp + 0.25 * dt ** 4 * q_a
+        self.ppv = ppv + 0.5 * dt ** 3 * q_a
+        self.pvv += dt * dt * q_a
+
+    def update_position(self, z: float, r: float) -> None:
+        s = self.ppp + r
+        kp, kv = self.ppp / s, self.ppv / s
+        y = z - self.p
+        self.p += kp * y
+        self.v += kv * y
+        self.ppp, self.ppv, self.pvv = ((1 - kp) * self.ppp, (1 - kp) * self.ppv,
+                                        self.pvv - kv * self.ppv)
+
+    def update_velocity(self, z: float, r: float) -> None:
+        s = self.pvv + r
+        kp, kv = self.ppv / s, self.pvv / s
+        y = z - self.v
+        self.p += kp * y
+        self.v += kv * y
+        self.ppp, self.ppv, self.pvv = (self.ppp - kp * self.ppv, (1 - kv) * self.ppv,
+                                        (1 - kv) * self.pvv)
+
+
+def _rotate(q, v):
+    """Body vector v rotated into the world by quaternion q (w, x, y, z)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 q_vec x v ; v' = v + w t + q_vec x t
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz,
+            vz + w * tz + x * ty - y * tx)
+
+
+def _rotate_inverse(q, v):
+    w, x, y, z = q
+    return _rotate((w, -x, -y, -z), v)
+
+
+class ComplementaryEstimator:
+    """Estimate position, velocity, attitude and rates from IMU, GPS, baro and mag.
+
+    Feed samples in time order: ``predict(imu)`` at the IMU rate, ``update_gps``,
+    ``update_baro``, ``update_mag`` as they arrive; read ``estimate()``.
+    """
+
+    name = "complementary"
+
+    def __init__(self, config: ComplementaryConfig, gravity_m_s2: float):
+        self.config = config
+        self.g = gravity_m_s2
+        self.origin: tuple[float, float, float] | None = None  # lat, lon [deg], alt [m AMSL]
+        self._declination = math.radians(config.mag_declination_deg)
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._rates = (0.0, 0.0, 0.0)
+        self._axes: list[_AxisFilter] = []
+        self._time_s: float | None = None
+        self._last_gps: GpsFix | None = None
+        self._gps_accel = (0.0, 0.0, 0.0)
+        self._baro_offset_m: float | None = None
+        self._last_baro: BaroSample | None = None
+        self._last_mag: MagSample | None = None
+        self._init_accel = [0.0, 0.0, 0.0]
+        self._init_count = 0
+        self._init_start_s: float | None = None
+
+    @property
+    def initialised(self) -> bool:
+        return self.origin is not None
+
+    # -- initialisation on the ground ---------------------------------------------------
+    def _try_initialise(self, imu: ImuSample) -> None:
+        gps, mag = self._last_gps, self._last_mag
+        if gps is None or gps.fix_type < 3 or mag is None or self._last_baro is None:
+            return
+        if self._init_start_s is None:
+            self._init_start_s = imu.time_s
+        for i in range(3):
+            self._init_accel[i] += imu.accel_m_s2[i]
+        self._init_count += 1
+        if imu.time_s - self._init_start_s < self.config.init_time_s:
+            return
+        fx, fy, fz = (a / self._init_count for a in self._init_accel)
+        roll = math.atan2(-fy, fz)
+        pitch = math.atan2(fx, math.hypot(fy, fz))
+        level = euler_to_quat(roll, pitch, 0.0)
+        self._q = euler_to_quat(roll, pitch, self._mag_heading(level, mag))
+        self.origin = (gps.lat_deg, gps.lon_deg, gps.alt_m)
+        sp = max(gps.eph_m, self.config.gps_position_floor_m)
+        sv = self.config.gps_velocity_noise_m_s
+        self._axes = [_AxisFilter(0.0, v, sp, sv) for v in gps.velocity_enu_m_s]
+        self._baro_offset_m = self._last_baro.altitude_m - gps.alt_m
+        self._time_s = imu.time_s
+
+    def _mag_heading(self, q, mag: MagSample) -> float:
+        """Yaw [rad, CCW from East] that the field implies for attitude q's tilt."""
+        mx, my, _ = _rotate(q, mag.field_gauss)
+        field_angle = math.atan2(my, mx)              # where the field points, from East
+        north_angle = math.pi / 2 - self._declination  # where it should point at yaw 0
+        return wrap_pi(north_angle - field_angle + quat_to_euler(q)[2])
+
+    # -- prediction ------------------------------------------------------------------
+    def predict(self, imu: ImuSample) -> None:
+        """Propagate with one IMU sample (held since the previous one)."""
+        self._rates = imu.gyro_rad_s
+        if not self.initialised:
+            self._try_initialise(imu)
+            return
+        dt = imu.time_s - self._time_s
+        self._time_s = imu.time_s
+        if not 0.0 < dt < 0.1:
+            return
+        wx, wy, wz = imu.gyro_rad_s
+        # Tilt correction: measured specific force against the one GPS implies.
+        if self.config.tilt_gain_1_s > 0.0:
+            ax, ay, az = self._gps_accel
+            ex, ey, ez = _rotate_inverse(self._q, (ax, ay, az + self.g))
+            fx, fy, fz = imu.accel_m_s2
+            ne, nf = math.sqrt(ex * ex + ey * ey + ez * ez), math.sqrt(fx * fx + fy * fy + fz * fz)
+            if ne > 0.0 and nf > 0.0:
+                k = self.config.tilt_gain_1_s / (ne * nf)
+                wx += k * (fy * ez - fz * ey)
+                wy += k * (fz * ex - fx * ez)
+                wz += k * (fx * ey - fy * ex)
+        self._q = _integrate(self._q, (wx, wy, wz), dt)
+        a = _rotate(self._q, imu.accel_m_s2)
+        q_a = self.config.accel_noise_m_s2 ** 2 / dt  # white noise density -> per step
+        self._axes[0].predict(a[0], dt, q_a)
+        self._axes[1].predict(a[1], dt, q_a)
+        self._axes[2].predict(a[2] - self.g, dt, q_a)
+
+    # -- updates ---------------------------------------------------------------------
+    def update_gps(self, fix: GpsFix) -> None:
+        prev, self._last_gps = self._last_gps, fix
+        if prev is not None and fix.time_s > prev.time_s:
+            dt = fix.time_s - prev.time_s
+            self._gps_accel = tuple((v - u) / dt for v, u in
+                                    zip(fix.velocity_enu_m_s, prev.velocity_enu_m_s))
+        if not self.initialised or fix.fix_type < 3:
+            return
+        lat0, lon0, alt0 = self.origin
+        e, n, u = pymap3d.geodetic2enu(fix.lat_deg, fix.lon_deg, fix.alt_m, lat0, lon0, alt0)
+        floor = self.config.gps_position_floor_m
+        rh, rv = max(fix.eph_m, floor) ** 2, max(fix.epv_m, floor) ** 2
+        rvel = self.config.gps_velocity_noise_m_s ** 2
+        for axis, z, r, vz in zip(self._axes, (e, n, u), (rh, rh, rv), fix.velocity_enu_m_s):
+            axis.update_position(float(z), r)
+            axis.update_velocity(vz, rvel)
+
+    def update_baro(self, sample: BaroSample) -> None:
+        self._last_baro = sample
+        if self.initialised:
+            height = sample.altitude_m - self._baro_offset_m - self.origin[2]
+            self._axes[2].update_position(height, self.config.baro_noise_m ** 2)
+
+    def update_mag(self, sample: MagSample) -> None:
+        prev, self._last_mag = self._last_mag, sample
+        if not self.initialised or self.config.heading_gain_1_s <= 0.0 or prev is None:
+            return
+        dt = sample.time_s - prev.time_s
+        if not 0.0 < dt < 1.0:
+            return
+        roll, pitch, yaw = quat_to_euler(self._q)
+        error = wrap_pi(self._mag_heading(self._q, sample) - yaw)
+        # Heading-only correction: a small rotation about the world vertical.
+        step = min(1.0, self.config.heading_gain_1_s * dt) * error
+        self._q = euler_to_quat(roll, pitch, yaw + step)
+
+    # -- output ----------------------------------------------------------------------
+    def estimate(self) -> StateEstimate:
+        t = self._time_s if self._time_s is not None else 0.0
+        if not self.initialised:
+            return StateEstimate(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self._q,
+                                 quat_to_euler(self._q), self._rates, False)
+        px, py, pz = (a.p for a in self._axes)
+        healthy = (self._last_gps is not None and t - self._last_gps.time_s < GPS_TIMEOUT_S
+                   and all(math.isfinite(v) for v in (px, py, pz)))
+        return StateEstimate(t, (px, py, pz), tuple(a.v for a in self._axes), self._q,
+                             quat_to_euler(self._q), self._rates, healthy)
+
+
+def _integrate(q, w, dt):
+    """q advanced by body rate w [rad/s] held for dt [s] (exact rotation, renormalised)."""
+    wx, wy, wz = w
+    n = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if n * dt < 1e-12:
+        return q
+    half = 0.5 * n * dt
+    s = math.sin(half) / n
+    dw, dx, dy, dz = math.cos(half), wx * s, wy * s, wz * s
+    a, b, c, d = q
+    qw = a * dw - b * dx - c * dy - d * dz
+    qx = a * dx + b * dw + c * dz - d * dy
+    qy = a * dy - b * dz + c * dw + d * dx
+    qz = a * dz + b * dy - c * dx + d * dw
+    inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return qw * inv, qx * inv, qy * inv, qz * inv

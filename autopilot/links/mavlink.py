@@ -1,0 +1,35 @@
+# mavlink.py - the one place that sets pymavlink up (MAVLink 2, common dialect)
+"""pymavlink behind a small adapter.
+
+pymavlink's ``mavutil`` picks its wire version from the MAVLINK20 environment variable
+at import; it is set here, once, before anything imports mavutil, and every module of
+the autopilot takes ``mavlink`` (the generated common dialect) and ``mavutil`` from
+here rather than importing pymavlink itself.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402  (must follow the environment set-up)
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+mavutil.set_dialect("common")
+
+__all__ = ["mavlink", "mavutil", "encoder", "open_connection", "AUTOPILOT_COMPONENT_ID"]
+
+AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+
+
+def encoder(system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID) -> mavlink.MAVLink:
+    """A MAVLink 2 packer/parser that writes to no file: ``msg.pack(enc)`` gives bytes."""
+    enc = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    enc.robust_parsing = True
+    return enc
+
+
+def open_connection(url: str, system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID):
+    """A pymavlink connection from any connection string (udpout:, udpin:, tcp:, serial)."""
+    return mavutil.mavlink_connection(url, source_system=system_id,
+                                      source_component=component_id, autoreconnect=True)

@@ -1,0 +1,138 @@
+# sim_link.py - the simulator link: PX4's HIL messages in, HIL_ACTUATOR_CONTROLS out
+"""UDP link to a simulator that speaks PX4's simulator MAVLink API.
+
+The boundary: HIL_SENSOR and HIL_GPS become ImuSample, MagSample, BaroSample and GpsFix
+in the paper's frames (body FLU, world ENU) here and nowhere else. Datagrams that do
+not decode are dropped and counted. HIL_STATE_QUATERNION (ground truth) is ignored.
+"""
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass
+
+from autopilot.links.mavlink import encoder, mavlink
+from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
+from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
+
+__all__ = ["SimFrame", "SimLink", "parse_sim_url"]
+
+_ACCEL_BITS = 0x7
+_MAG_BITS = 0x1C0
+_BARO_BITS = 0x200 | 0x800  # abs_pressure and pressure_alt
+_MSG_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+_MSG_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
+_MSG_TRUTH = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+
+
+@dataclass(frozen=True)
+class SimFrame:
+    """One sensor frame: everything the simulator sent for `time_usec`.
+
+    received_ns: perf_counter_ns() when its datagram was read, before decoding.
+    """
+
+    time_usec: int
+    received_ns: int
+    imu: ImuSample
+    mag: MagSample | None
+    baro: BaroSample | None
+    gps: GpsFix | None
+
+
+def parse_sim_url(url: str) -> tuple[str, int]:
+    """'udp:127.0.0.1:4560' (or 'host:port') -> ('127.0.0.1', 4560)."""
+    parts = url.split(":")
+    if parts[0] in ("udp", "udpout"):
+        parts = parts[1:]
+    if len(parts) != 2 or not parts[1].isdigit():
+        raise ValueError(f"simulator URL must look like udp:HOST:PORT, got {url!r}")
+    return parts[0], int(parts[1])
+
+
+def _imu(m, t: float) -> ImuSample:
+    return ImuSample(t, frd_to_flu((m.xacc, m.yacc, m.zacc)),
+                     frd_to_flu((m.xgyro, m.ygyro, m.zgyro)))
+
+
+def _gps(m, t: float) -> GpsFix:
+    return GpsFix(t, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
+                  ned_to_enu((m.vn * 0.01, m.ve * 0.01, m.vd * 0.01)),
+                  m.eph * 0.01, m.epv * 0.01, m.fix_type, m.satellites_visible)
+
+
+class SimLink:
+    """Receive sensor frames from, and send rotor commands to, the simulator."""
+
+    def __init__(self, url: str, system_id: int):
+        self.address = parse_sim_url(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost")
+                        else "0.0.0.0", 0))
+        self.mav = encoder(system_id)
+        self.malformed = 0      # datagrams that did not decode
+        self._pending_gps: GpsFix | None = None
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send(self, msg) -> None:
+        try:
+            self.sock.sendto(msg.pack(self.mav), self.address)
+        except OSError:
+            pass  # the simulator is not up yet (ICMP refused); lockstep resends
+
+    def send_heartbeat(self) -> None:
+        self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR,
+                                            mavlink.MAV_AUTOPILOT_PX4, 0, 0,
+                                            mavlink.MAV_STATE_ACTIVE))
+
+    def send_actuators(self, time_usec: int, commands: list[float], armed: bool) -> None:
+        """Rotor commands in [0, 1] for the frame `time_usec` answers."""
+        self.send(self.mav.hil_actuator_controls_encode(
+            time_usec, commands + [0.0] * (16 - len(commands)),
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0))
+
+    def receive(self, timeout_s: float) -> list[SimFrame]:
+        """Frames that arrived; waits up to `timeout_s` for the first datagram."""
+        frames = []
+        self.sock.settimeout(timeout_s)
+        try:
+            data = self.sock.recv(2048)
+        except (socket.timeout, ConnectionRefusedError):
+            return frames
+        self.sock.setblocking(False)
+        while True:
+            frame = self._decode(data, time.perf_counter_ns())
+            if frame is not None:
+                frames.append(frame)
+            try:
+                data = self.sock.recv(2048)
+            except (BlockingIOError, ConnectionRefusedError):
+                return frames
+
+    def _decode(self, data: bytes, received_ns: int) -> SimFrame | None:
+        # Ground truth is not for the autopilot: skip it from the MAVLink 2 header's
+        # message id (bytes 7..9) without paying for a decode.
+        if len(data) > 10 and data[0] == 0xFD and data[7] == _MSG_TRUTH and not data[8] \
+                and not data[9]:
+            return None
+        try:
+            m = self.mav.decode(bytearray(data))
+        except Exception:  # pymavlink raises MAVError or struct errors on junk
+            self.malformed += 1
+            return None
+        mid = m.get_msgId()
+        if mid == _MSG_GPS:
+            self._pending_gps = _gps(m, m.time_usec * 1e-6)
+            return None
+        if mid != _MSG_SENSOR:
+            return None
+        t = m.time_usec * 1e-6
+        bits = m.fields_updated
+        gps, self._pending_gps = self._pending_gps, None
+        return SimFrame(
+            m.time_usec, received_ns, _imu(m, t),
+            MagSample(t, frd_to_flu((m.xmag, m.ymag, m.zmag))) if bits & _MAG_BITS else None,
+            BaroSample(t, m.pressure_alt, m.abs_pressure) if bits & _BARO_BITS else None,
+            gps)

@@ -1,0 +1,113 @@
+"""Commander: arming checks, commands and their results, PX4 mode encoding."""
+import math
+
+import pytest
+
+from autopilot.commander import FORCE_DISARM_MAGIC, Commander
+from autopilot.links.mavlink import mavlink as M
+from autopilot.messages import StateEstimate
+from autopilot.modes import FlightMode, mode_from_custom
+from autopilot.navigator import Navigator, NavigatorSettings
+
+NAN = float("nan")
+
+
+def estimate(t=0.0, z=0.0, vz=0.0, healthy=True):
+    return StateEstimate(t, (0.0, 0.0, z), (0.0, 0.0, vz), (1.0, 0.0, 0.0, 0.0),
+                         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), healthy)
+
+
+def commander(healthy=True):
+    c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None)
+    c.origin = (47.397742, 8.545594, 488.0)
+    c.update(0.0, estimate(healthy=healthy))
+    return c
+
+
+def arm_params(value, force=NAN):
+    # MAVSDK style: unused parameters are NaN
+    return [value, force, NAN, NAN, NAN, NAN, NAN]
+
+
+def test_px4_custom_mode_encoding():
+    # PX4: custom_mode = main << 16 | sub << 24; AUTO.MISSION = main 4, sub 4
+    assert FlightMode.AUTO_MISSION.custom_mode == (4 << 16) | (4 << 24) == 67371008
+    assert FlightMode.POSCTL.custom_mode == 3 << 16
+    assert mode_from_custom(4, 4) is FlightMode.AUTO_MISSION
+    assert mode_from_custom(4, 0) is FlightMode.AUTO_LOITER
+    assert mode_from_custom(9, 0) is None
+
+
+def test_arming_is_refused_until_the_estimate_is_healthy():
+    c = commander(healthy=False)
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0) == \
+        M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert not c.armed
+    assert "not healthy" in c.status[-1][1]
+    c.update(0.1, estimate(0.1))
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.1) == \
+        M.MAV_RESULT_ACCEPTED
+    assert c.armed and c.home_set
+
+
+def test_unknown_command_is_unsupported_and_changes_nothing():
+    c = commander()
+    assert c.handle_command(M.MAV_CMD_DO_SET_SERVO, [1, 1500, NAN, NAN, NAN, NAN, NAN], 0.0) \
+        == M.MAV_RESULT_UNSUPPORTED
+    assert not c.armed and c.mode is FlightMode.AUTO_LOITER
+
+
+def test_disarm_in_the_air_is_denied_unless_forced():
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.update(1.0, estimate(1.0, z=2.0))          # airborne
+    assert not c.on_ground
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(0), 1.0) == \
+        M.MAV_RESULT_DENIED
+    assert c.armed
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
+                            arm_params(0, FORCE_DISARM_MAGIC), 1.0) == M.MAV_RESULT_ACCEPTED
+    assert not c.armed
+
+
+def test_do_set_mode_with_px4_main_and_sub_mode():
+    c = commander()
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    # no mission uploaded: AUTO.MISSION is denied with a reason
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [base, 4, 4, NAN, NAN, NAN, NAN], 0.0) \
+        == M.MAV_RESULT_DENIED
+    assert "no mission" in c.status[-1][1]
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [base, 3, 0, 0, 0, 0, 0], 0.0) == \
+        M.MAV_RESULT_ACCEPTED
+    assert c.mode is FlightMode.POSCTL
+    # without the custom-mode flag the request means nothing to a PX4-style autopilot
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [0, 3, 0, 0, 0, 0, 0], 0.0) == \
+        M.MAV_RESULT_DENIED
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [base, 8, 0, 0, 0, 0, 0], 0.0) == \
+        M.MAV_RESULT_UNSUPPORTED
+
+
+def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
+    # GIVEN an armed vehicle on the ground at the origin (488 m AMSL)
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    assert c.motors_idle(0.0)
+    # WHEN it is told to take off to 491 m AMSL (PX4's param7)
+    assert c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [491.0], 0.0) == \
+        M.MAV_RESULT_ACCEPTED
+    assert not c.motors_idle(0.0)
+    assert c.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    ref = c.nav.flat(60.0)
+    assert ref.position_m[2] == pytest.approx(3.0)
+    # THEN, flying the reference, it is airborne; landing and stillness disarm it
+    c.update(30.0, estimate(30.0, z=3.0))
+    assert not c.on_ground and c.landed_state == M.MAV_LANDED_STATE_TAKEOFF
+    assert c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 30.0) == M.MAV_RESULT_ACCEPTED
+    assert c.landed_state == M.MAV_LANDED_STATE_LANDING
+    t_ground = 30.0 + next(t for t in range(1, 60) if c.nav.flat(30.0 + t).position_m[2] <= 1e-3)
+    for t in (t_ground, t_ground + 0.5, t_ground + 1.1):
+        c.update(t, estimate(t, z=0.02))
+    assert c.on_ground and c.armed
+    c.update(t_ground + 3.5, estimate(t_ground + 3.5, z=0.02))
+    assert not c.armed and c.mode is FlightMode.AUTO_LOITER
+    assert math.isclose(c.nav.home_m[2], 0.0)
