@@ -18,6 +18,7 @@ __all__ = [
     "quat_to_euler", "euler_to_quat", "quat_to_rotation", "wrap_pi",
     "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu",
     "euler_enu_flu_to_ned_frd", "euler_ned_frd_to_enu_flu",
+    "quat_enu_flu_to_ned_frd", "quat_ned_frd_to_enu_flu",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -74,6 +75,37 @@ def flu_to_frd(v: Vec3) -> Vec3:
 
 
 frd_to_flu = flu_to_frd  # its own inverse too
+
+
+_SQRT_HALF = math.sqrt(0.5)
+
+
+def quat_enu_flu_to_ned_frd(q: Quat) -> Quat:
+    """Attitude quaternion body FLU -> world ENU  ->  body FRD -> world NED (w, x, y, z).
+
+    ``q_ned_frd = q_ned_enu (x) q_enu_flu (x) q_flu_frd`` with the two fixed half turns
+    ``q_ned_enu = (0, 1/sqrt2, 1/sqrt2, 0)`` (about the East+North diagonal) and
+    ``q_flu_frd = (0, 1, 0, 0)`` (about body x), multiplied out. The paper's level
+    attitude facing East, (1, 0, 0, 0), becomes (1/sqrt2, 0, 0, 1/sqrt2): yaw +90 deg in
+    NED, i.e. facing East too. Both half turns are their own inverse, so the map is its
+    own inverse, exactly (see `quat_ned_frd_to_enu_flu`). A unit quaternion stays unit.
+
+    Parameters
+    ----------
+    q : (float, float, float, float)
+        Body FLU -> world ENU rotation (w, x, y, z).
+
+    Returns
+    -------
+    (float, float, float, float)
+        Body FRD -> world NED rotation (w, x, y, z), the MAVLink convention.
+    """
+    w, x, y, z = q
+    s = _SQRT_HALF
+    return s * (w + z), s * (x + y), s * (x - y), s * (w - z)
+
+
+quat_ned_frd_to_enu_flu = quat_enu_flu_to_ned_frd  # its own inverse (see above)
 
 
 def euler_enu_flu_to_ned_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec3:

@@ -1,0 +1,99 @@
+# __main__.py - command line of the simulator: python -m sitl
+"""``python -m sitl [--config DIR] [--speed X|--lockstep] [--sensors perfect|rtk|gps]
+[--seed N] [--instance N] [--truth FILE]``
+
+Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
+sensor frames (docs/mavlink_interface.md, "Simulator link"). Logs go to stderr.
+Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when
+the port is taken or the truth file cannot be created, 2 for a bad command line or config file.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from pathlib import Path
+
+from autopilot.config import CONFIG_DIR, ConfigError
+from sitl.server import MAX_INSTANCE, ServerOptions, serve
+
+__all__ = ["main", "parse_args"]
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def _instance(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"must be in 0..{MAX_INSTANCE} (system id N+1 is "
+                                         f"one byte), got {value}")
+    return value
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a UDP port in 1..65535, got {value}")
+    return value
+
+
+def parse_args(argv: list[str] | None = None) -> ServerOptions:
+    """The command line as `ServerOptions` (argparse exits with status 2 on errors)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sitl",
+        description="quadpilot simulator: the paper's quadrotor plant and sensors behind "
+                    "PX4's simulator MAVLink API (UDP 127.0.0.1:4560+N).")
+    parser.add_argument("--config", type=Path, default=CONFIG_DIR, metavar="DIR",
+                        help="folder with vehicle.toml and sensors.toml (default: %(default)s)")
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument("--speed", type=_positive, metavar="X",
+                        help="real-time mode: pace the simulation to X times the wall clock")
+    timing.add_argument("--lockstep", action="store_true",
+                        help="step only on the autopilot's answers (the default)")
+    parser.add_argument("--sensors", default="perfect", metavar="perfect|rtk|gps",
+                        help="sensor profile, a [profiles.NAME] of sensors.toml "
+                             "(default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="sensor-noise seed (default: 0)")
+    parser.add_argument("--instance", type=_instance, default=0, metavar="N",
+                        help="instance N: port 4560+N, system id N+1 (default: 0)")
+    parser.add_argument("--truth", type=Path, metavar="FILE",
+                        help="write the true state to this CSV, one row per sensor frame")
+    # Undocumented, for tests: a port instead of 4560 + N (parallel test runs each take a
+    # free one), and the wall seconds of autopilot silence before the idle exit.
+    parser.add_argument("--port", type=_port, help=argparse.SUPPRESS)
+    parser.add_argument("--idle-exit", type=_positive, help=argparse.SUPPRESS)
+    a = parser.parse_args(argv)
+    return ServerOptions(config_dir=a.config, speed=a.speed, sensors=a.sensors, seed=a.seed,
+                         instance=a.instance, truth=a.truth, idle_exit_s=a.idle_exit,
+                         port_override=a.port)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the simulator; returns the process exit status."""
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="sitl: %(message)s")
+    options = parse_args(argv)
+    try:
+        return serve(options)
+    except ConfigError as e:
+        logging.getLogger("sitl").error("%s", e)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

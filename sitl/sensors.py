@@ -1,0 +1,533 @@
+# sensors.py - the simulator's sensor models (IMU, magnetometer, barometer, GPS) and their config
+"""Sensor models: the true state in, what each sensor reports out, in MAVLink's frames.
+
+Pure classes: no I/O, no clock, no global random state. Each model gets its own seeded
+``numpy.random.Generator`` (the `SensorSuite` spawns one per sensor from the run's
+generator, so adding a sensor never changes the noise of the others) and is called
+with the true quantities it measures:
+
+- `Imu`: specific force and body rates (body FLU) -> accel [m/s^2], gyro [rad/s] in
+  body FRD, every frame.
+- `Magnetometer`: the Earth's field at home (`earth_field_ned`) -> body FRD [gauss].
+- `Barometer`: true altitude AMSL -> ISA pressure [hPa], pressure altitude [m AMSL],
+  temperature [degC].
+- `Gps`: true geodetic position and ENU velocity -> `GpsFix` (NED velocity, course).
+
+The noise today is white (``noise`` keys: one standard deviation per sample). To make a
+sensor realistic (bias, random walk, latency, RTK), extend its config dataclass and its
+``sample`` method; the suite and the server need not change.
+
+Profiles live in ``config/sensors.toml`` as ``[profiles.NAME.imu|mag|baro|gps]``;
+`load_sensor_config` validates every value and names the key of a bad one.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autopilot.config import CONFIG_DIR, ConfigError, Limits, lookup, number, read_toml
+from autopilot.vehicle.frames import flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotation
+from sitl.geodesy import GeodeticTrack, Home
+
+__all__ = [
+    "ImuConfig", "MagConfig", "BaroConfig", "GpsConfig", "SensorProfile", "MagneticField",
+    "SensorConfig", "load_sensor_config",
+    "WhiteNoise", "Imu", "Magnetometer", "Barometer", "Gps", "GpsFix", "SensorSuite",
+    "earth_field_ned", "isa_pressure_pa", "isa_altitude_m", "isa_temperature_c",
+    "FIELDS_ACCEL", "FIELDS_GYRO", "FIELDS_MAG", "FIELDS_BARO",
+]
+
+# HIL_SENSOR.fields_updated bits (MAVLink HIL_SENSOR_UPDATED_*).
+FIELDS_ACCEL = 0x7          # xacc, yacc, zacc
+FIELDS_GYRO = 0x38          # xgyro, ygyro, zgyro
+FIELDS_MAG = 0x1C0          # xmag, ymag, zmag
+FIELDS_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
+
+# International Standard Atmosphere, troposphere (ISO 2533 / ICAO).
+ISA_P0_PA = 101325.0        # sea-level pressure [Pa]
+ISA_T0_K = 288.15           # sea-level temperature [K]
+ISA_LAPSE_K_M = 0.0065      # temperature lapse rate [K/m]
+_G0, _M_AIR, _R_GAS = 9.80665, 0.0289644, 8.3144598   # [m/s^2], [kg/mol], [J/(mol K)]
+ISA_EXPONENT = _G0 * _M_AIR / (_R_GAS * ISA_LAPSE_K_M)  # 5.2559 [-]
+
+
+# ---------------------------------------------------------------- config
+
+def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
+             maximum: float = math.inf, exclusive_minimum: bool = False):
+    return field(metadata={"limits": Limits(key, unit, description, minimum, maximum,
+                                            exclusive_minimum)})
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """Accelerometer and gyroscope, sampled every sensor frame (250 Hz)."""
+
+    accel_noise_m_s2: float = _setting("accel_noise_m_s2", "m/s^2",
+                                       "accelerometer white noise, 1 sigma per sample")
+    gyro_noise_rad_s: float = _setting("gyro_noise_rad_s", "rad/s",
+                                       "gyroscope white noise, 1 sigma per sample")
+
+
+@dataclass(frozen=True)
+class MagConfig:
+    """Magnetometer."""
+
+    rate_hz: float = _setting("rate_hz", "Hz", "update rate (must divide 250 Hz)",
+                              exclusive_minimum=True)
+    noise_gauss: float = _setting("noise_gauss", "gauss", "white noise per axis, 1 sigma")
+
+
+@dataclass(frozen=True)
+class BaroConfig:
+    """Barometer (noise expressed as altitude)."""
+
+    rate_hz: float = _setting("rate_hz", "Hz", "update rate (must divide 250 Hz)",
+                              exclusive_minimum=True)
+    noise_m: float = _setting("noise_m", "m", "white noise of the pressure altitude, 1 sigma")
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """GPS receiver (3D fix always)."""
+
+    rate_hz: float = _setting("rate_hz", "Hz", "update rate (must divide 250 Hz)",
+                              exclusive_minimum=True)
+    horizontal_noise_m: float = _setting("horizontal_noise_m", "m",
+                                         "white noise per horizontal axis, 1 sigma")
+    vertical_noise_m: float = _setting("vertical_noise_m", "m", "white noise of altitude, 1 sigma")
+    velocity_noise_m_s: float = _setting("velocity_noise_m_s", "m/s",
+                                         "white noise per velocity axis, 1 sigma")
+    eph_m: float = _setting("eph_m", "m", "reported horizontal accuracy (HIL_GPS eph)",
+                            maximum=655.0, exclusive_minimum=True)
+    epv_m: float = _setting("epv_m", "m", "reported vertical accuracy (HIL_GPS epv)",
+                            maximum=655.0, exclusive_minimum=True)
+    satellites: float = _setting("satellites", "", "satellites visible (integer)",
+                                 maximum=254.0)
+
+
+@dataclass(frozen=True)
+class SensorProfile:
+    """One named set of sensor settings (``[profiles.NAME.*]``)."""
+
+    name: str
+    imu: ImuConfig
+    mag: MagConfig
+    baro: BaroConfig
+    gps: GpsConfig
+
+
+@dataclass(frozen=True)
+class MagneticField:
+    """The Earth's magnetic field at home (``[magnetic_field]``)."""
+
+    declination_deg: float = _setting("declination_deg", "deg",
+                                      "declination, east of true north positive", -180.0, 180.0)
+    inclination_deg: float = _setting("inclination_deg", "deg", "inclination, down positive",
+                                      -90.0, 90.0)
+    intensity_gauss: float = _setting("intensity_gauss", "gauss", "total intensity",
+                                      maximum=1.0, exclusive_minimum=True)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Everything ``config/sensors.toml`` says, for the chosen profile."""
+
+    home: Home
+    field: MagneticField
+    profile: SensorProfile
+    profiles: tuple[str, ...]  # every profile the file defines
+
+
+_HOME_LIMITS = (Limits("home.lat_deg", "deg", "home latitude", -90.0, 90.0),
+                Limits("home.lon_deg", "deg", "home longitude", -180.0, 180.0),
+                Limits("home.alt_m", "m", "home altitude AMSL", -500.0, 9000.0))
+_SENSOR_TABLES = {"imu": ImuConfig, "mag": MagConfig, "baro": BaroConfig, "gps": GpsConfig}
+
+
+def _load_table(cls: type, table: dict[str, Any], prefix: str, path: Path):
+    """Dataclass `cls` from the TOML table at dotted `prefix`; unknown keys are errors."""
+    sub = lookup(table, prefix, path)
+    if not isinstance(sub, dict):
+        raise ConfigError(f"{path}: '{prefix}' must be a table")
+    values = {}
+    known = set()
+    for f in dataclasses.fields(cls):
+        limits: Limits = f.metadata["limits"]
+        known.add(limits.key)
+        full = dataclasses.replace(limits, key=f"{prefix}.{limits.key}")
+        values[f.name] = number(lookup(table, full.key, path), full, path)
+    for key in sub:
+        if key not in known:
+            raise ConfigError(f"{path}: unknown key '{prefix}.{key}'")
+    return cls(**values)
+
+
+def _check_rate(rate_hz: float, key: str, frame_rate_hz: float, path: Path) -> None:
+    ratio = frame_rate_hz / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(f"{path}: '{key}' = {rate_hz} Hz must divide the "
+                          f"{frame_rate_hz:g} Hz sensor frame rate")
+
+
+def load_sensor_config(profile: str, path: Path | str | None = None,
+                       frame_rate_hz: float = 250.0) -> SensorConfig:
+    """Read and validate ``sensors.toml`` and pick one profile.
+
+    Parameters
+    ----------
+    profile : str
+        Name of a ``[profiles.NAME]`` table (``perfect``, ``gps``, ``rtk`` are shipped).
+    path : path-like, optional
+        The file; default the project's ``config/sensors.toml``.
+    frame_rate_hz : float
+        Sensor frame rate [Hz]; every sensor rate must divide it.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the key of a missing, unknown or bad value, or the profile
+        and the profiles that exist.
+    """
+    path = Path(path) if path is not None else CONFIG_DIR / "sensors.toml"
+    table = read_toml(path)
+    lat, lon, alt = (number(lookup(table, lim.key, path), lim, path) for lim in _HOME_LIMITS)
+    mag_field = _load_table(MagneticField, table, "magnetic_field", path)
+    profiles = lookup(table, "profiles", path)
+    if not isinstance(profiles, dict) or not profiles:
+        raise ConfigError(f"{path}: 'profiles' must hold at least one [profiles.NAME] table")
+    if profile not in profiles:
+        raise ConfigError(f"{path}: no sensor profile '{profile}' "
+                          f"(defined: {', '.join(sorted(profiles))})")
+    prefix = f"profiles.{profile}"
+    for key in lookup(table, prefix, path):
+        if key not in _SENSOR_TABLES:
+            raise ConfigError(f"{path}: unknown sensor table '{prefix}.{key}' "
+                              f"(expected {', '.join(_SENSOR_TABLES)})")
+    parts = {name: _load_table(cls, table, f"{prefix}.{name}", path)
+             for name, cls in _SENSOR_TABLES.items()}
+    for name in ("mag", "baro", "gps"):
+        _check_rate(parts[name].rate_hz, f"{prefix}.{name}.rate_hz", frame_rate_hz, path)
+    if parts["gps"].satellites != int(parts["gps"].satellites):
+        raise ConfigError(f"{path}: '{prefix}.gps.satellites' must be an integer, "
+                          f"got {parts['gps'].satellites}")
+    return SensorConfig(Home(lat, lon, alt), mag_field, SensorProfile(profile, **parts),
+                        tuple(sorted(profiles)))
+
+
+# ---------------------------------------------------------------- physics of the sensors
+
+def earth_field_ned(f: MagneticField) -> tuple[float, float, float]:
+    """The field vector in world NED [gauss] from declination, inclination, intensity.
+
+    North = F cos(I) cos(D), East = F cos(I) sin(D), Down = F sin(I).
+    """
+    d, i = math.radians(f.declination_deg), math.radians(f.inclination_deg)
+    h = f.intensity_gauss * math.cos(i)
+    return h * math.cos(d), h * math.sin(d), f.intensity_gauss * math.sin(i)
+
+
+def isa_pressure_pa(alt_amsl_m: float) -> float:
+    """ISA static pressure at an altitude AMSL [Pa] (troposphere, below 11 km)."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_M * alt_amsl_m / ISA_T0_K) ** ISA_EXPONENT
+
+
+def isa_altitude_m(pressure_pa: float) -> float:
+    """ISA pressure altitude [m AMSL] of a static pressure [Pa]; inverse of `isa_pressure_pa`."""
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (pressure_pa / ISA_P0_PA) ** (1.0 / ISA_EXPONENT))
+
+
+def isa_temperature_c(alt_amsl_m: float) -> float:
+    """ISA air temperature at an altitude AMSL [degC]."""
+    return ISA_T0_K - ISA_LAPSE_K_M * alt_amsl_m - 273.15
+
+
+# ---------------------------------------------------------------- models
+
+class WhiteNoise:
+    """Independent zero-mean Gaussian samples, one vector per call.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the samples (owned by this noise source from now on).
+    sigmas : sequence of float
+        Standard deviation of each component, in its unit.
+    block : int
+        Rows drawn per numpy call (a per-sample numpy call costs more than the model).
+
+    Notes
+    -----
+    All-zero sigmas draw nothing and return zeros, so the ``perfect`` profile costs no
+    random numbers. Samples are plain Python floats (numpy scalars must never reach the
+    simulator's state: they make every RK4 step several times slower).
+    """
+
+    __slots__ = ("_rng", "_sigmas", "_zeros", "_rows", "_next", "_block")
+
+    def __init__(self, rng: np.random.Generator, sigmas, block: int = 250):
+        self._rng = rng
+        self._sigmas = np.array([float(s) for s in sigmas])
+        self._zeros = [0.0] * len(self._sigmas)
+        self._block = block
+        self._rows: list[list[float]] = []
+        self._next = 0
+
+    @property
+    def is_zero(self) -> bool:
+        """True when every sigma is zero."""
+        return not self._sigmas.any()
+
+    def __call__(self) -> list[float]:
+        """The next noise vector (a new list, or the shared zeros: do not modify)."""
+        if not self._sigmas.any():
+            return self._zeros
+        if self._next >= len(self._rows):
+            self._rows = (self._rng.standard_normal((self._block, len(self._sigmas)))
+                          * self._sigmas).tolist()
+            self._next = 0
+        row = self._rows[self._next]
+        self._next += 1
+        return row
+
+
+class Imu:
+    """Accelerometer and gyroscope in body FRD.
+
+    Parameters
+    ----------
+    config : ImuConfig
+    rng : numpy.random.Generator
+    """
+
+    __slots__ = ("config", "_noise", "_zero")
+
+    def __init__(self, config: ImuConfig, rng: np.random.Generator):
+        self.config = config
+        a, g = config.accel_noise_m_s2, config.gyro_noise_rad_s
+        self._noise = WhiteNoise(rng, (a, a, a, g, g, g))
+        self._zero = self._noise.is_zero
+
+    def sample(self, specific_force_flu, rates_flu) -> tuple[float, ...]:
+        """One IMU reading.
+
+        Parameters
+        ----------
+        specific_force_flu : (float, float, float)
+            True specific force (acceleration minus gravity) in body FLU [m/s^2].
+        rates_flu : (float, float, float)
+            True body rates p, q, r in FLU [rad/s].
+
+        Returns
+        -------
+        tuple of 6 floats
+            xacc, yacc, zacc [m/s^2] and xgyro, ygyro, zgyro [rad/s], body FRD.
+        """
+        ax, ay, az = flu_to_frd(specific_force_flu)
+        gx, gy, gz = flu_to_frd(rates_flu)
+        if self._zero:
+            return ax, ay, az, gx, gy, gz
+        n = self._noise()
+        return ax + n[0], ay + n[1], az + n[2], gx + n[3], gy + n[4], gz + n[5]
+
+
+class Magnetometer:
+    """Three-axis magnetometer in body FRD: the home field, rotated into the body.
+
+    Parameters
+    ----------
+    config : MagConfig
+    field_ned : (float, float, float)
+        Earth field in world NED [gauss] (see `earth_field_ned`).
+    rng : numpy.random.Generator
+    """
+
+    __slots__ = ("config", "field_ned", "_noise")
+
+    def __init__(self, config: MagConfig, field_ned, rng: np.random.Generator):
+        self.config = config
+        self.field_ned = tuple(float(v) for v in field_ned)
+        s = config.noise_gauss
+        self._noise = WhiteNoise(rng, (s, s, s))
+
+    def sample(self, q_enu_flu) -> tuple[float, float, float]:
+        """Field in body FRD [gauss] for the true attitude (quaternion body FLU -> ENU)."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quat_to_rotation(
+            quat_enu_flu_to_ned_frd(q_enu_flu))
+        bn, be, bd = self.field_ned
+        n = self._noise()
+        # body = R^T world, R taking body FRD to world NED.
+        return (r00 * bn + r10 * be + r20 * bd + n[0],
+                r01 * bn + r11 * be + r21 * bd + n[1],
+                r02 * bn + r12 * be + r22 * bd + n[2])
+
+
+class Barometer:
+    """Static-pressure sensor following the ISA.
+
+    Parameters
+    ----------
+    config : BaroConfig
+    rng : numpy.random.Generator
+    """
+
+    __slots__ = ("config", "_noise")
+
+    def __init__(self, config: BaroConfig, rng: np.random.Generator):
+        self.config = config
+        self._noise = WhiteNoise(rng, (config.noise_m,))
+
+    def sample(self, alt_amsl_m: float) -> tuple[float, float, float]:
+        """One reading for the true altitude AMSL [m].
+
+        Returns
+        -------
+        (abs_pressure [hPa], pressure_alt [m AMSL], temperature [degC])
+            The noise is added as altitude, so pressure and pressure altitude agree.
+        """
+        measured_alt = alt_amsl_m + self._noise()[0]
+        return (isa_pressure_pa(measured_alt) * 0.01, measured_alt,
+                isa_temperature_c(alt_amsl_m))
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """One GPS solution, SI units (the server scales to HIL_GPS's integers).
+
+    Attributes
+    ----------
+    lat_deg, lon_deg : float
+        Position [deg] (WGS-84).
+    alt_m : float
+        Altitude [m AMSL].
+    vel_ned_m_s : (float, float, float)
+        Velocity north, east, down [m/s].
+    ground_speed_m_s : float
+        Horizontal speed [m/s].
+    cog_deg : float or None
+        Course over ground, clockwise from north in [0, 360) [deg]; None when the
+        ground speed is below 5 mm/s (no course to speak of).
+    eph_m, epv_m : float
+        Reported horizontal and vertical accuracy [m].
+    fix_type : int
+        3 = 3D fix.
+    satellites : int
+        Satellites visible.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_m_s: tuple[float, float, float]
+    ground_speed_m_s: float
+    cog_deg: float | None
+    eph_m: float
+    epv_m: float
+    fix_type: int
+    satellites: int
+
+
+class Gps:
+    """GPS receiver: the true position and velocity plus white noise.
+
+    Parameters
+    ----------
+    config : GpsConfig
+    rng : numpy.random.Generator
+    """
+
+    __slots__ = ("config", "_noise")
+
+    def __init__(self, config: GpsConfig, rng: np.random.Generator):
+        self.config = config
+        h, v, s = config.horizontal_noise_m, config.vertical_noise_m, config.velocity_noise_m_s
+        self._noise = WhiteNoise(rng, (h, h, v, s, s, s), block=50)
+
+    def sample(self, geodetic_true, velocity_enu_m_s, track: GeodeticTrack) -> GpsFix:
+        """One fix.
+
+        Parameters
+        ----------
+        geodetic_true : (float, float, float)
+            True lat [deg], lon [deg], alt [m AMSL].
+        velocity_enu_m_s : (float, float, float)
+            True velocity in world ENU [m/s].
+        track : GeodeticTrack
+            Turns the ENU position noise [m] into geodetic offsets.
+        """
+        ne, nn, nu, nve, nvn, nvu = self._noise()
+        lat, lon, alt = track.offset(geodetic_true, ne, nn, nu)
+        ve, vn, vu = velocity_enu_m_s
+        vn, ve, vd = vn + nvn, ve + nve, -(vu + nvu)
+        speed = math.hypot(vn, ve)
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0 if speed >= 0.005 else None
+        c = self.config
+        return GpsFix(lat, lon, alt, (vn, ve, vd), speed, cog, c.eph_m, c.epv_m, 3,
+                      int(c.satellites))
+
+
+class SensorSuite:
+    """All sensors of one profile, with their update schedule on the frame counter.
+
+    Parameters
+    ----------
+    config : SensorConfig
+    rng : numpy.random.Generator
+        The run's generator; one child generator is spawned per sensor.
+    frame_rate_hz : float
+        Sensor frame rate [Hz] (the IMU's rate); the other rates divide it.
+
+    Notes
+    -----
+    Frame k (from 0) carries a magnetometer, barometer or GPS update when k is a
+    multiple of ``frame_rate_hz / rate_hz``, so frame 0 carries all of them. Between
+    updates the last magnetometer and barometer readings stay in place (HIL_SENSOR
+    always carries every field; ``fields_updated`` says which are new).
+    """
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator,
+                 frame_rate_hz: float = 250.0):
+        p = config.profile
+        r_imu, r_mag, r_baro, r_gps = rng.spawn(4)
+        self.config = config
+        self.imu = Imu(p.imu, r_imu)
+        self.mag = Magnetometer(p.mag, earth_field_ned(config.field), r_mag)
+        self.baro = Barometer(p.baro, r_baro)
+        self.gps = Gps(p.gps, r_gps)
+        self.mag_every = round(frame_rate_hz / p.mag.rate_hz)
+        self.baro_every = round(frame_rate_hz / p.baro.rate_hz)
+        self.gps_every = round(frame_rate_hz / p.gps.rate_hz)
+        self._mag_last = (0.0, 0.0, 0.0)
+        self._baro_last = (0.0, 0.0, 0.0)
+
+    def gps_due(self, frame: int) -> bool:
+        """Whether frame `frame` carries a GPS fix."""
+        return frame % self.gps_every == 0
+
+    def hil_sensor(self, frame: int, specific_force_flu, rates_flu, q_enu_flu,
+                   alt_amsl_m: float) -> tuple:
+        """The HIL_SENSOR fields of one frame (all but time_usec and id).
+
+        Returns
+        -------
+        tuple
+            (xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag, abs_pressure,
+            diff_pressure, pressure_alt, temperature, fields_updated) in HIL_SENSOR's
+            units and order.
+        """
+        updated = FIELDS_ACCEL | FIELDS_GYRO
+        if frame % self.mag_every == 0:
+            self._mag_last = self.mag.sample(q_enu_flu)
+            updated |= FIELDS_MAG
+        if frame % self.baro_every == 0:
+            self._baro_last = self.baro.sample(alt_amsl_m)
+            updated |= FIELDS_BARO
+        mx, my, mz = self._mag_last
+        pressure_hpa, pressure_alt, temperature = self._baro_last
+        return (*self.imu.sample(specific_force_flu, rates_flu), mx, my, mz,
+                pressure_hpa, 0.0, pressure_alt, temperature, updated)

@@ -1,0 +1,548 @@
+# server.py - the SITL server: plant + sensors behind PX4's simulator MAVLink API, lockstep over UDP
+"""The simulator process behind ``python -m sitl``.
+
+Two parts:
+
+- `Simulation` (no I/O): the plant, the motors, the sensors and the MAVLink encoding of
+  one sensor frame. ``datagrams()`` gives the frame's packed messages, ``command()``
+  takes an HIL_ACTUATOR_CONTROLS, ``advance()`` integrates one frame (4 ms: 4 RK4
+  steps of 1 ms with the command held).
+- `serve` (the socket): the lockstep loop or the real-time loop, each one readable
+  loop, exactly as docs/mavlink_interface.md pins them.
+
+Frame k (from 0) is sampled at ``time_usec = 4000 k`` from the state at that time; its
+answer drives the plant from t_k to t_k+1. Speed: the encoder is one pymavlink
+``MAVLink`` object used with ``msg.pack(mav)`` (never mavutil), datagrams go out with a
+plain ``sendto``, answers are parsed with ``mav.decode`` (~5 us, against ~9 us for
+``parse_buffer``), the state is plain floats, pymap3d runs only at the GPS rate
+(`sitl.geodesy.GeodeticTrack`), and the truth row is written after the frame is sent,
+while the autopilot computes its answer, so it stays off the critical path.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.config import CONFIG_DIR
+from autopilot.vehicle.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from autopilot.vehicle.params import VehicleParams, load_vehicle
+from sitl.dynamics import PlantConstants, hover_state, rk4_step, specific_force_body
+from sitl.geodesy import GeodeticTrack
+from sitl.motors import MotorModel
+from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
+from sitl.truth import TruthWriter
+
+__all__ = ["ServerOptions", "Stats", "Simulation", "serve", "rotor_command", "BASE_PORT",
+           "MAX_INSTANCE", "FRAME_US", "RESEND_TIMEOUT_S", "MOTOR_CUT_S", "IDLE_EXIT_S"]
+
+log = logging.getLogger("sitl")
+
+BASE_PORT = 4560                 # simulator port of instance 0 (PX4's)
+MAX_INSTANCE = 254               # system id 1 + N must fit MAVLink's byte
+FRAME_US = 4000                  # one sensor frame [us] (250 Hz)
+PHYSICS_STEPS = 4                # RK4 steps per frame (1 kHz)
+PHYSICS_DT_S = 0.001             # physics step [s] (FRAME_US / PHYSICS_STEPS)
+RESEND_TIMEOUT_S = 0.020         # lockstep: resend an unanswered frame after this [s wall]
+MOTOR_CUT_S = 0.5                # real time: cut the motors after this long with no command [s]
+IDLE_EXIT_S = {"lockstep": 5.0, "realtime": 30.0}  # exit when the autopilot is this silent [s wall]
+SIM_COMPONENT = 51
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+# Message classes, compared by identity: cheaper than get_msgId(), and `msg.id` is not
+# the message id for every message (HIL_SENSOR and HIL_GPS have a field named `id`).
+HEARTBEAT = mavlink.MAVLink_heartbeat_message
+ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
+STANDARD_GRAVITY = 9.80665       # for milli-g [m/s^2]
+_RECV_BYTES = 2048
+
+
+def _clamp_int(v: float, lo: int, hi: int) -> int:
+    i = int(round(v))
+    return lo if i < lo else (hi if i > hi else i)
+
+
+def rotor_command(controls: Sequence[float], mode: int, omega_max_rad_s: float):
+    """Rotor speed commands from one HIL_ACTUATOR_CONTROLS.
+
+    Parameters
+    ----------
+    controls : sequence of float
+        ``controls[0..3]`` = rotors 1..4 in [0, 1]; the rest is ignored.
+    mode : int
+        HIL_ACTUATOR_CONTROLS.mode; without MAV_MODE_FLAG_SAFETY_ARMED (128) the motors
+        are commanded to 0 whatever `controls` say.
+    omega_max_rad_s : float
+        Rotor speed of a command of 1 [rad/s].
+
+    Returns
+    -------
+    (list of 4 floats, bool, bool)
+        Commanded rotor speeds [rad/s], armed, and whether any of controls[0..3] was NaN
+        (a NaN is taken as 0; values are clamped into [0, 1]).
+    """
+    c0, c1, c2, c3 = controls[0], controls[1], controls[2], controls[3]
+    has_nan = c0 != c0 or c1 != c1 or c2 != c2 or c3 != c3
+    if not mode & ARMED_FLAG:
+        return [0.0, 0.0, 0.0, 0.0], False, has_nan
+    # "c > 0" is False for NaN, so a NaN becomes 0 here.
+    return ([(omega_max_rad_s if c >= 1.0 else c * omega_max_rad_s) if c > 0.0 else 0.0
+             for c in (c0, c1, c2, c3)], True, has_nan)
+
+
+class Simulation:
+    """Plant, motors and sensors, and the MAVLink encoding of their frames. No I/O.
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+        The simulated vehicle (may differ from the autopilot's model).
+    sensors : SensorConfig
+        Home, magnetic field and the sensor profile.
+    seed : int
+        Seed of the run's ``numpy.random.Generator`` (sensor noise).
+    system_id : int
+        MAVLink system id of the simulator's messages.
+
+    Notes
+    -----
+    The vehicle starts resting on the ground at home, level, yaw 0 in the paper's ENU
+    frame (facing East: NED yaw +90 deg), rotors stopped and disarmed.
+    """
+
+    def __init__(self, vehicle: VehicleParams, sensors: SensorConfig, seed: int = 0,
+                 system_id: int = 1):
+        self.vehicle = vehicle
+        self.consts = PlantConstants(vehicle)
+        self.motors = MotorModel(vehicle.motor_time_constant_s, vehicle.rotor_speed_max_rad_s,
+                                 PHYSICS_DT_S)
+        self.omega_max = vehicle.rotor_speed_max_rad_s
+        self.suite = SensorSuite(sensors, np.random.default_rng(seed))
+        self.track = GeodeticTrack(sensors.home)
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=SIM_COMPONENT)
+        self.x: list[float] = hover_state()
+        self.omega: list[float] = [0.0, 0.0, 0.0, 0.0]
+        self.omega_cmd: list[float] = [0.0, 0.0, 0.0, 0.0]
+        self.armed = False
+        self.frame = 0
+        self._truth_frame = -1
+        self.geodetic = (sensors.home.lat_deg, sensors.home.lon_deg, sensors.home.alt_m)
+
+    @property
+    def time_usec(self) -> int:
+        """Simulated time of the current frame [us]."""
+        return self.frame * FRAME_US
+
+    def _pack(self, msg) -> bytes:
+        mav = self.mav
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return data
+
+    def datagrams(self) -> list[bytes]:
+        """The current frame's packed messages, in order: HIL_GPS (when due),
+        HIL_STATE_QUATERNION, HIL_SENSOR."""
+        k, x = self.frame, self.x
+        t_us = k * FRAME_US
+        gps_due = self.suite.gps_due(k)
+        track = self.track
+        geo = track.anchor(x[0], x[1], x[2]) if gps_due else track.at(x[0], x[1], x[2])
+        self.geodetic = geo
+        out = []
+        if gps_due:
+            out.append(self._pack(self._hil_gps(
+                t_us, self.suite.gps.sample(geo, (x[3], x[4], x[5]), track))))
+        force_flu = specific_force_body(x, self.omega, self.consts)
+        q_flu = (x[6], x[7], x[8], x[9])
+        rates_flu = (x[10], x[11], x[12])
+        out.append(self._pack(self._hil_state(t_us, geo, force_flu, rates_flu)))
+        out.append(self._pack(mavlink.MAVLink_hil_sensor_message(
+            t_us, *self.suite.hil_sensor(k, force_flu, rates_flu, q_flu, geo[2]))))
+        return out
+
+    def _hil_state(self, t_us: int, geo, force_flu, rates_flu):
+        x = self.x
+        vn, ve, vd = enu_to_ned((x[3], x[4], x[5]))
+        p, q, r = flu_to_frd(rates_flu)
+        ax, ay, az = flu_to_frd(force_flu)
+        mg = 1000.0 / STANDARD_GRAVITY
+        speed_cm_s = 100.0 * math.sqrt(vn * vn + ve * ve + vd * vd)
+        ints = (round(geo[0] * 1e7), round(geo[1] * 1e7), round(geo[2] * 1000.0),
+                round(vn * 100.0), round(ve * 100.0), round(vd * 100.0),
+                round(speed_cm_s), round(speed_cm_s),
+                round(ax * mg), round(ay * mg), round(az * mg))
+        try:
+            return mavlink.MAVLink_hil_state_quaternion_message(
+                t_us, quat_enu_flu_to_ned_frd((x[6], x[7], x[8], x[9])), p, q, r, *ints)
+        except struct.error:  # pragma: no cover - only a wildly diverged flight gets here
+            pass
+        i16, u16, i32 = (-32767, 32767), (0, 65535), (-2**31, 2**31 - 1)
+        lims = (i32, i32, i32, i16, i16, i16, u16, u16, i16, i16, i16)
+        ints = tuple(_clamp_int(v, *lim) for v, lim in zip(ints, lims))
+        return mavlink.MAVLink_hil_state_quaternion_message(
+            t_us, quat_enu_flu_to_ned_frd((x[6], x[7], x[8], x[9])), p, q, r, *ints)
+
+    @staticmethod
+    def _hil_gps(t_us: int, fix: GpsFix):
+        vn, ve, vd = fix.vel_ned_m_s
+        cog = 65535 if fix.cog_deg is None else _clamp_int(fix.cog_deg * 100.0, 0, 35999)
+        return mavlink.MAVLink_hil_gps_message(
+            t_us, fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
+            round(fix.alt_m * 1000.0), _clamp_int(fix.eph_m * 100.0, 1, 65534),
+            _clamp_int(fix.epv_m * 100.0, 1, 65534),
+            _clamp_int(fix.ground_speed_m_s * 100.0, 0, 65534),
+            _clamp_int(vn * 100.0, -32767, 32767), _clamp_int(ve * 100.0, -32767, 32767),
+            _clamp_int(vd * 100.0, -32767, 32767), cog, fix.satellites)
+
+    def command(self, controls: Sequence[float], mode: int) -> bool:
+        """Take an actuator command for the next frame; returns whether it held a NaN."""
+        self.omega_cmd, self.armed, has_nan = rotor_command(controls, mode, self.omega_max)
+        return has_nan
+
+    def cut_motors(self) -> None:
+        """Command the rotors to 0 (disarmed) until the next `command`."""
+        self.omega_cmd, self.armed = [0.0, 0.0, 0.0, 0.0], False
+
+    def advance(self) -> None:
+        """Integrate one frame (4 RK4 steps of 1 ms) with the command held."""
+        x, w, cmd, c, m = self.x, self.omega, self.omega_cmd, self.consts, self.motors
+        for _ in range(PHYSICS_STEPS):
+            x, w = rk4_step(x, w, cmd, PHYSICS_DT_S, c, m)
+        self.x, self.omega = x, w
+        self.frame += 1
+
+    def write_truth(self, writer: TruthWriter) -> None:
+        """Append the current frame's true state to the truth CSV, once per frame."""
+        if self._truth_frame != self.frame:
+            writer.write(self.frame * FRAME_US / 1e6, self.x, self.geodetic, self.omega,
+                         self.armed)
+            self._truth_frame = self.frame
+
+
+@dataclass(frozen=True)
+class ServerOptions:
+    """What the command line chose (see ``python -m sitl --help``).
+
+    Attributes
+    ----------
+    config_dir : Path
+        Folder with vehicle.toml and sensors.toml.
+    speed : float or None
+        Real-time factor; None = lockstep.
+    sensors : str
+        Sensor profile name.
+    seed : int
+        Noise seed.
+    instance : int
+        Instance N: port 4560 + N, system id 1 + N.
+    truth : Path or None
+        Truth CSV to write.
+    idle_exit_s : float or None
+        Wall time of autopilot silence after which the simulator exits [s]; None = the
+        mode's default (`IDLE_EXIT_S`).
+    port_override : int or None
+        Bind this port instead of 4560 + N (undocumented ``--port``, for tests).
+    """
+
+    config_dir: Path = CONFIG_DIR
+    speed: float | None = None
+    sensors: str = "perfect"
+    seed: int = 0
+    instance: int = 0
+    truth: Path | None = None
+    idle_exit_s: float | None = None
+    port_override: int | None = None
+
+    @property
+    def port(self) -> int:
+        """UDP port the simulator binds on 127.0.0.1."""
+        return self.port_override if self.port_override is not None else BASE_PORT + self.instance
+
+    @property
+    def mode(self) -> str:
+        """``"lockstep"`` or ``"realtime"``."""
+        return "lockstep" if self.speed is None else "realtime"
+
+
+@dataclass
+class Stats:
+    """Counters reported at exit."""
+
+    frames: int = 0                 # frames sent (resends not counted)
+    resends: int = 0                # lockstep: frames resent after RESEND_TIMEOUT_S
+    stale: int = 0                  # lockstep: answers dropped, time_usec not the current frame's
+    nan_commands: int = 0           # commands with a NaN in controls[0..3] (taken as 0)
+    bad_datagrams: int = 0          # datagrams that were not a valid MAVLink message
+    motor_cuts: int = 0             # real time: motor cuts for lack of commands
+    busy_s: float = 0.0             # wall time spent not waiting for the socket [s]
+    wall_start: float = field(default_factory=time.monotonic)  # clock start [s, monotonic]
+    wall_end: float = 0.0           # last frame sent [s, monotonic]
+    cpu_start: float = field(default_factory=time.process_time)  # process CPU time [s]
+    cpu_end: float = 0.0            # at exit (includes any idle wait's resends: small)
+
+    def summary(self, sim_time_s: float) -> str:
+        """One line: frames, times, real-time factor, counters, microseconds per frame.
+
+        The wall time runs from the clock start to the last frame (not to the exit, which
+        may come after an idle wait).
+        """
+        wall = max(self.wall_end - self.wall_start, 0.0)
+        n = max(self.frames, 1)
+        return (f"{self.frames} frames, {sim_time_s:.3f} s simulated in {wall:.2f} s wall "
+                f"({sim_time_s / wall if wall > 0 else 0.0:.1f}x); resends {self.resends}, "
+                f"stale answers dropped {self.stale}, NaN commands {self.nan_commands}, "
+                f"bad datagrams {self.bad_datagrams}, motor cuts {self.motor_cuts}; "
+                f"sim {1e6 * (self.cpu_end - self.cpu_start) / n:.1f} us CPU/frame, "
+                f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits")
+
+
+class _Shutdown(Exception):
+    """Raised by the SIGTERM/SIGINT handler to unwind the loop."""
+
+
+def _on_signal(signum, _frame):
+    # A second signal while shutting down takes the default action (terminate).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    raise _Shutdown(signal.Signals(signum).name)
+
+
+# What a receive raises when nothing came: socket.timeout (TimeoutError) on a socket with
+# a timeout, BlockingIOError on a non-blocking one. (SO_RCVTIMEO would save the poll()
+# that a Python timeout adds to each recvfrom, ~1 us, but Linux rounds it to scheduler
+# ticks: a 20 ms timeout becomes 24 ms and 1 ms becomes 8 ms.)
+_TIMEOUT = (BlockingIOError, socket.timeout)
+
+
+class _Link:
+    """The simulator's UDP socket and what it knows about the autopilot."""
+
+    def __init__(self, port: int, stats: Stats):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.rx = mavlink.MAVLink(None)
+        self.stats = stats
+        self.peer: tuple[str, int] | None = None
+        self.last_heard = time.monotonic()
+
+    def receive(self):
+        """Next message, or None for a datagram that is not one MAVLink message.
+
+        Raises socket.timeout (or BlockingIOError on a non-blocking socket) when nothing
+        came.
+        """
+        data, addr = self.sock.recvfrom(_RECV_BYTES)
+        try:
+            msg = self.rx.decode(bytearray(data))
+        except Exception:  # pymavlink raises MAVError, struct.error, IndexError...
+            self.stats.bad_datagrams += 1
+            return None
+        self.last_heard = time.monotonic()
+        if addr != self.peer:
+            if self.peer is not None:
+                log.info("autopilot now at %s:%d", *addr)
+            self.peer = addr
+        return msg
+
+    def send(self, datagrams: list[bytes]) -> None:
+        sendto, peer = self.sock.sendto, self.peer
+        for d in datagrams:
+            sendto(d, peer)
+
+
+def _wait_for_heartbeat(link: _Link) -> None:
+    """Block until the first HEARTBEAT; give up if our parent process dies meanwhile."""
+    parent = os.getppid()
+    link.sock.settimeout(1.0)
+    while True:
+        try:
+            msg = link.receive()
+        except _TIMEOUT:
+            if os.getppid() != parent:
+                raise _Shutdown("parent process exited before the autopilot connected")
+            continue
+        if type(msg) is HEARTBEAT:
+            log.info("autopilot connected from %s:%d (system %d): clock started",
+                     *link.peer, msg.get_srcSystem())
+            return
+
+
+def serve(options: ServerOptions) -> int:
+    """Run the simulator until a signal, or until the autopilot falls silent.
+
+    Returns
+    -------
+    int
+        Process exit status: 0 after SIGTERM/SIGINT or the idle exit, 1 when the port
+        cannot be bound or the truth file cannot be created.
+    """
+    vehicle = load_vehicle(options.config_dir / "vehicle.toml")
+    sensors = load_sensor_config(options.sensors, options.config_dir / "sensors.toml")
+    sim = Simulation(vehicle, sensors, options.seed, system_id=1 + options.instance)
+    stats = Stats()
+    try:
+        link = _Link(options.port, stats)
+    except OSError as e:
+        log.error("cannot bind udp 127.0.0.1:%d: %s", options.port, e.strerror or e)
+        return 1
+    try:
+        truth = TruthWriter(options.truth) if options.truth is not None else None
+    except OSError as e:
+        link.sock.close()
+        log.error("cannot write the truth file %s: %s", options.truth, e.strerror or e)
+        return 1
+    idle_s = options.idle_exit_s if options.idle_exit_s is not None else IDLE_EXIT_S[options.mode]
+    mode = "lockstep" if options.speed is None else f"real time x{options.speed:g}"
+    log.info("udp 127.0.0.1:%d, %s, sensors %s, seed %d%s; waiting for the autopilot's "
+             "HEARTBEAT", options.port, mode, options.sensors, options.seed,
+             f", truth {options.truth}" if truth else "")
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    for s in previous:
+        signal.signal(s, _on_signal)
+    reason = "?"
+    try:
+        _wait_for_heartbeat(link)
+        stats.wall_start = time.monotonic()
+        stats.cpu_start = time.process_time()
+        if options.speed is None:
+            reason = _lockstep(sim, link, truth, stats, idle_s)
+        else:
+            reason = _realtime(sim, link, truth, stats, idle_s, options.speed)
+    except _Shutdown as e:
+        reason = str(e)
+    except KeyboardInterrupt:
+        reason = "SIGINT"
+    finally:
+        stats.cpu_end = time.process_time()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if truth is not None:
+            if stats.frames == sim.frame + 1:  # a signal may come between send and write
+                sim.write_truth(truth)
+            truth.close()
+        link.sock.close()
+    log.info("exit (%s): %s", reason, stats.summary(sim.time_usec / 1e6))
+    return 0
+
+
+def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: Stats,
+              idle_s: float) -> str:
+    """Lockstep: send a frame, step only on its answer, resend it after 20 ms of silence."""
+    perf = time.perf_counter
+    receive, sock = link.receive, link.sock
+    resend_after = RESEND_TIMEOUT_S
+    sock.settimeout(resend_after)
+    mark = perf()  # when the last datagram came in (the answer that led to this frame)
+    while True:
+        t_us = sim.time_usec
+        datagrams = sim.datagrams()
+        stats.frames += 1  # before sending: a frame the autopilot saw is always counted
+        link.send(datagrams)
+        if truth is not None:  # written while the autopilot computes its answer
+            sim.write_truth(truth)
+        now = time.monotonic()
+        stats.wall_end = now
+        deadline = now + resend_after
+        shortened = False  # whether a non-answer left a shorter timeout on the socket
+        while True:
+            stats.busy_s += perf() - mark
+            try:
+                msg = receive()
+            except _TIMEOUT:
+                now = time.monotonic()
+                if now - link.last_heard > idle_s:
+                    log.info("autopilot silent for %.1f s (wall): exiting, so that no "
+                             "simulator outlives its autopilot", idle_s)
+                    return "autopilot silent"
+                link.send(datagrams)
+                stats.resends += 1
+                deadline = now + resend_after
+                if shortened:
+                    sock.settimeout(resend_after)
+                    shortened = False
+                mark = perf()
+                continue
+            mark = perf()
+            if type(msg) is ACTUATORS:
+                if msg.time_usec == t_us:
+                    break
+                stats.stale += 1
+            # Not the answer (rare): keep this frame's resend deadline.
+            now = time.monotonic()
+            if now >= deadline:
+                link.send(datagrams)
+                stats.resends += 1
+                deadline = now + resend_after
+            sock.settimeout(deadline - now)
+            shortened = True
+        if shortened:
+            sock.settimeout(resend_after)
+        if sim.command(msg.controls, msg.mode):
+            stats.nan_commands += 1
+        sim.advance()
+
+
+def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: Stats,
+              idle_s: float, speed: float) -> str:
+    """Real time x `speed`: send a frame, sleep to the next frame's wall time, take the
+    newest command that came in meanwhile (or hold the last one), step, repeat."""
+    period = FRAME_US * 1e-6 / speed
+    perf = time.perf_counter
+    link.sock.setblocking(False)  # drained, never waited on: time.sleep paces (~50 us)
+    next_t = time.monotonic()
+    last_command = next_t
+    commanded = False  # whether commands are arriving (for the cut/resume messages)
+    behind_logged = False
+    while True:
+        mark = perf()
+        datagrams = sim.datagrams()
+        stats.frames += 1
+        link.send(datagrams)
+        if truth is not None:
+            sim.write_truth(truth)
+        stats.busy_s += perf() - mark
+        next_t += period
+        remaining = next_t - time.monotonic()
+        if remaining > 0.0:
+            time.sleep(remaining)
+        elif remaining < -0.25:  # cannot keep up: run as fast as possible, no burst later
+            if not behind_logged:
+                log.warning("cannot keep up with x%g: running as fast as possible", speed)
+                behind_logged = True
+            next_t = time.monotonic()
+        mark = perf()
+        while True:  # drain the socket; the newest command wins
+            try:
+                msg = link.receive()
+            except _TIMEOUT:
+                break
+            if type(msg) is ACTUATORS:
+                if sim.command(msg.controls, msg.mode):
+                    stats.nan_commands += 1
+                last_command = time.monotonic()
+                if not commanded:
+                    log.info("actuator commands %s",
+                             "resumed" if stats.motor_cuts else "arriving")
+                    commanded = True
+        now = time.monotonic()
+        if commanded and now - last_command > MOTOR_CUT_S:
+            log.warning("no actuator command for %.1f s (wall): motors cut", MOTOR_CUT_S)
+            sim.cut_motors()
+            stats.motor_cuts += 1
+            commanded = False
+        if now - link.last_heard > idle_s:
+            log.info("autopilot silent for %.1f s (wall): exiting, so that no simulator "
+                     "outlives its autopilot", idle_s)
+            return "autopilot silent"
+        sim.advance()
+        stats.busy_s += perf() - mark
+        stats.wall_end = time.monotonic()

@@ -1,0 +1,591 @@
+# test_sitl_server.py - python -m sitl over UDP against a fake autopilot: frames, lockstep, signs
+"""End-to-end tests of the simulator process.
+
+Each test starts its own ``python -m sitl`` on a free port (the undocumented ``--port``,
+so that parallel test runs never share one) and talks to it with a fake autopilot built
+on pymavlink's ``common`` dialect over a plain UDP socket on 127.0.0.1.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.vehicle.frames import quat_to_euler
+from sitl.sensors import isa_pressure_pa
+from sitl.truth import HEADER, read_truth
+
+ROOT = Path(__file__).resolve().parent.parent
+HOME = (47.397742, 8.545594, 488.0)
+G = 9.8
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+# ---------------------------------------------------------------- helpers
+
+def _free_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Sim:
+    """A ``python -m sitl`` child process with its stderr in a file."""
+
+    def __init__(self, tmp_path: Path, *args: str, truth: str | None = "truth.csv"):
+        self.port = _free_port()
+        self.truth = tmp_path / truth if truth else None
+        self.stderr_path = tmp_path / f"sitl-{self.port}.log"
+        cmd = [sys.executable, "-m", "sitl", "--port", str(self.port), *args]
+        if self.truth:
+            cmd += ["--truth", str(self.truth)]
+        self._stderr = open(self.stderr_path, "w")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stderr=self._stderr, stdout=subprocess.DEVNULL)
+
+    @property
+    def log(self) -> str:
+        return self.stderr_path.read_text()
+
+    def wait_for_log(self, text: str, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while text not in self.log:
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"sitl never logged {text!r}; log:\n{self.log}")
+            time.sleep(0.02)
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        code = self.proc.wait(timeout)
+        self._stderr.close()
+        return code
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._stderr.close()
+
+
+@pytest.fixture
+def sim_factory(tmp_path):
+    sims = []
+
+    def make(*args, **kw):
+        s = Sim(tmp_path, *args, **kw)
+        sims.append(s)
+        s.wait_for_log("waiting for the autopilot")
+        return s
+
+    yield make
+    for s in sims:
+        s.kill()
+
+
+@dataclass
+class Frame:
+    """One sensor frame as the autopilot sees it."""
+
+    time_usec: int
+    sensor: object
+    state: object
+    gps: object | None
+    order: list[str] = field(default_factory=list)
+
+    @property
+    def euler_frd(self):
+        return quat_to_euler(tuple(self.state.attitude_quaternion))
+
+
+class FakeAutopilot:
+    """The autopilot's side of the simulator link, as small as a test needs."""
+
+    def __init__(self, port: int):
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.rx = mavlink.MAVLink(None)
+        self.last_time = None
+        self.last_answer = None
+
+    def close(self):
+        self.sock.close()
+
+    def send(self, msg):
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+
+    def heartbeat(self):
+        self.send(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))
+
+    def recv(self, timeout: float):
+        """The next message, or None after `timeout` seconds."""
+        self.sock.settimeout(timeout)
+        try:
+            data, _ = self.sock.recvfrom(2048)
+        except socket.timeout:
+            return None
+        return self.rx.decode(bytearray(data))
+
+    def frame(self, timeout: float = 5.0, new_only: bool = True) -> Frame:
+        """The next frame (GPS?, STATE, SENSOR). A resent frame already answered is answered
+        again with the last command and skipped, as the real autopilot does."""
+        gps = state = None
+        order = []
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.recv(max(deadline - time.monotonic(), 0.001))
+            if msg is None:
+                raise AssertionError("no frame from the simulator")
+            name = msg.get_type()
+            order.append(name)
+            if name == "HIL_GPS":
+                gps = msg
+            elif name == "HIL_STATE_QUATERNION":
+                state = msg
+            elif name == "HIL_SENSOR":
+                if new_only and msg.time_usec == self.last_time and self.last_answer:
+                    self.send(self.last_answer)
+                    gps = state = None
+                    order = []
+                    continue
+                self.last_time = msg.time_usec
+                return Frame(msg.time_usec, msg, state, gps, order)
+
+    def connect(self) -> Frame:
+        """Heartbeat until the first frame comes (the simulator may still be starting)."""
+        for _ in range(100):
+            self.heartbeat()
+            msg = self.recv(0.1)
+            if msg is not None:
+                assert msg.get_type() == "HIL_GPS", "frame 0 starts with HIL_GPS"
+                self.last_time = None
+                rest = self.frame()
+                rest.gps = msg
+                rest.order.insert(0, "HIL_GPS")
+                return rest
+        raise AssertionError("simulator never sent a frame")
+
+    def answer(self, time_usec: int, rotors, armed: bool = True):
+        self.last_answer = mavlink.MAVLink_hil_actuator_controls_message(
+            time_usec, [float(c) for c in rotors] + [0.0] * 12, ARMED if armed else 0, 0)
+        self.send(self.last_answer)
+
+    def fly(self, first: Frame, policy, frames: int) -> list[Frame]:
+        """Answer `frames` frames with ``policy(frame) -> (rotors, armed)``; returns every
+        frame seen, `first` included (the last one is left unanswered)."""
+        seen = [first]
+        for _ in range(frames):
+            rotors, armed = policy(seen[-1])
+            self.answer(seen[-1].time_usec, rotors, armed)
+            seen.append(self.frame())
+        return seen
+
+
+@pytest.fixture
+def autopilot_factory():
+    aps = []
+
+    def make(port):
+        ap = FakeAutopilot(port)
+        aps.append(ap)
+        return ap
+
+    yield make
+    for ap in aps:
+        ap.close()
+
+
+def _hold(rotors, armed=True):
+    return lambda frame: (rotors, armed)
+
+
+def _counter(log: str, name: str) -> int:
+    line = [l for l in log.splitlines() if "exit (" in l]
+    assert line, f"no exit line in:\n{log}"
+    tail = line[-1].split(name + " ", 1)[1]
+    return int(tail.split(",")[0].split(";")[0])
+
+
+# ---------------------------------------------------------------- (a) at rest
+
+def test_at_rest_on_the_ground_the_sensors_read_gravity_and_home(sim_factory, autopilot_factory):
+    # GIVEN a fresh simulator and an autopilot that keeps the vehicle disarmed
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN the first frames come
+    frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 30)
+    first, later = frames[0], frames[1]
+    # THEN frames go GPS?, STATE, SENSOR every 4 ms of simulated time from 0
+    assert first.order == ["HIL_GPS", "HIL_STATE_QUATERNION", "HIL_SENSOR"]
+    assert later.order == ["HIL_STATE_QUATERNION", "HIL_SENSOR"]
+    assert [f.time_usec for f in frames[:4]] == [0, 4000, 8000, 12000]
+    assert frames[25].gps is not None and frames[25].gps.time_usec == 100_000
+    assert all(f.state.time_usec == f.time_usec for f in frames)
+    # AND HIL_SENSOR reads -g on z (FRD), nothing on x/y, no rotation, and ISA pressure
+    s = first.sensor
+    assert s.zacc == pytest.approx(-G, abs=1e-5)
+    assert (s.xacc, s.yacc, s.xgyro, s.ygyro, s.zgyro) == (0.0,) * 5
+    assert s.pressure_alt == pytest.approx(HOME[2], abs=1e-3)
+    assert s.abs_pressure == pytest.approx(isa_pressure_pa(HOME[2]) / 100.0, abs=1e-3)
+    assert s.abs_pressure == pytest.approx(955.98, abs=0.02)
+    assert s.fields_updated == 0x3F | 0x1C0 | 0x1A00
+    assert later.sensor.fields_updated == 0x3F
+    # AND the magnetometer sees north (body -y when facing east) and down, in gauss
+    assert s.ymag < -0.2 and s.zmag > 0.4 and 0.0 < s.xmag < 0.02
+    # AND HIL_GPS reports home, still, a 3D fix
+    g = first.gps
+    assert (g.lat, g.lon, g.alt) == (round(HOME[0] * 1e7), round(HOME[1] * 1e7), 488_000)
+    assert (g.vn, g.ve, g.vd, g.vel, g.cog) == (0, 0, 0, 0, 65535)
+    assert (g.fix_type, g.satellites_visible, g.eph, g.epv) == (3, 10, 1, 1)
+    # AND the true state faces East (NED yaw +90 deg), level, at home
+    roll, pitch, yaw = first.euler_frd
+    assert (roll, pitch) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert math.degrees(yaw) == pytest.approx(90.0)
+    # (milli-g of standard gravity: 9.8 / 9.80665 = 999.3 mG)
+    assert first.state.zacc == -999 and (first.state.lat, first.state.alt) == (g.lat, 488_000)
+
+
+# ---------------------------------------------------------------- (b) signs in flight
+
+BASE = 0.8  # thrust 4 cT (0.8 * 877)^2 = 5.87 N against a weight of 4.59 N
+
+
+def _manoeuvre(ap, first, rotors, frames=25):
+    """Take off for 0.4 s, apply `rotors` for 0.1 s, then equal rotors for 0.2 s."""
+    seen = ap.fly(first, _hold([BASE] * 4), 100)
+    seen += ap.fly(seen.pop(), _hold(rotors), frames)[1:]
+    seen += ap.fly(seen.pop(), _hold([BASE] * 4), 50)[1:]
+    return seen
+
+
+def test_full_throttle_climbs(sim_factory, autopilot_factory):
+    # GIVEN the vehicle on the ground
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN all four rotors are commanded to 0.9 for 1 s
+    frames = ap.fly(ap.connect(), _hold([0.9] * 4), 250)
+    end = frames[-1]
+    gps = [f.gps for f in frames if f.gps is not None][-1]
+    # THEN GPS altitude and baro altitude rise, the GPS and the true state say vd < 0 (up),
+    # and the accelerometer reads more than g (thrust 7.43 N / 0.468 kg = 15.9 m/s^2)
+    assert gps.alt > HOME[2] * 1000 + 1000  # a = 6.1 m/s^2: > 2 m after 1 s
+    assert end.sensor.pressure_alt > HOME[2] + 2.0
+    assert end.sensor.abs_pressure < frames[0].sensor.abs_pressure - 0.2
+    assert gps.vd < -300 and end.state.vz < -300
+    assert end.sensor.zacc == pytest.approx(-4 * 2.98e-6 * (0.9 * 877) ** 2 / 0.468, rel=1e-3)
+    assert gps.vn == 0 and gps.ve == 0
+
+
+def test_rotor_1_faster_than_3_pitches_the_nose_up_and_flies_west(sim_factory, autopilot_factory):
+    # GIVEN the vehicle in the air, facing East
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN rotor 1 (front) runs faster than rotor 3 (back) for 0.1 s
+    frames = _manoeuvre(ap, ap.connect(), [BASE + 0.02, BASE, BASE - 0.02, BASE])
+    end = frames[-1]
+    # THEN MAVLink pitch (FRD) is positive, and the thrust tilted back drives it West
+    _, pitch, _ = end.euler_frd
+    assert pitch > 0.05
+    assert end.state.vy < -10  # NED vy = East [cm/s]
+    gps = [f.gps for f in frames if f.gps is not None][-1]
+    assert gps.ve < -5 and abs(gps.vn) <= 1
+
+
+def test_rotor_3_faster_than_1_pitches_the_nose_down_and_flies_east(sim_factory, autopilot_factory):
+    # GIVEN the vehicle in the air, facing East
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN rotor 3 (back) runs faster than rotor 1 (front)
+    frames = _manoeuvre(ap, ap.connect(), [BASE - 0.02, BASE, BASE + 0.02, BASE])
+    end = frames[-1]
+    # THEN pitch is negative (nose down) and the vehicle accelerates East: ve rises
+    _, pitch, _ = end.euler_frd
+    assert pitch < -0.05
+    gps = [f.gps for f in frames if f.gps is not None][-1]
+    assert end.state.vy > 10 and gps.ve > 5 and abs(gps.vn) <= 1
+
+
+@pytest.mark.parametrize("rotors, roll_sign, vn_sign", [
+    # Rotor 2 (left) faster: left side up, right side down = positive roll; facing East
+    # the thrust tilts to the right, i.e. South: vn falls.
+    ([BASE, BASE + 0.02, BASE, BASE - 0.02], 1, -1),
+    # Rotor 4 (right) faster: negative roll, thrust tilts left = North: vn rises.
+    ([BASE, BASE - 0.02, BASE, BASE + 0.02], -1, 1),
+])
+def test_roll_moves_the_vehicle_north_or_south(sim_factory, autopilot_factory, rotors, roll_sign,
+                                               vn_sign):
+    # GIVEN the vehicle in the air, facing East
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN rotors 2 and 4 differ for 0.1 s
+    frames = _manoeuvre(ap, ap.connect(), rotors)
+    end = frames[-1]
+    # THEN the MAVLink roll has the expected sign and vn follows
+    roll, _, _ = end.euler_frd
+    assert roll * roll_sign > 0.05
+    gps = [f.gps for f in frames if f.gps is not None][-1]
+    assert gps.vn * vn_sign > 5 and end.state.vx * vn_sign > 10 and abs(gps.ve) <= 1
+
+
+# ---------------------------------------------------------------- (c) lockstep
+
+def test_the_clock_waits_for_the_first_heartbeat(sim_factory, autopilot_factory):
+    # GIVEN a started simulator
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN an actuator command (not a HEARTBEAT) is sent
+    ap.answer(0, [1.0] * 4)
+    # THEN no frame comes
+    assert ap.recv(0.3) is None
+    # AND WHEN the HEARTBEAT comes, frame 0 at time 0 does, and the log says so
+    first = ap.connect()
+    assert first.time_usec == 0
+    assert "autopilot connected" in sim.log
+
+
+def test_unanswered_frame_is_resent_and_a_stale_answer_dropped(sim_factory, autopilot_factory):
+    # GIVEN a connected simulator, a few frames answered
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 5)
+    current = frames[-1].time_usec
+    # WHEN the current frame is not answered for 0.3 s
+    resent = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.3:
+        msg = ap.recv(0.05)
+        if msg is not None and msg.get_type() == "HIL_SENSOR":
+            resent.append((time.monotonic(), msg.time_usec))
+    # THEN the same frame comes again every ~20 ms with the same time_usec: no step
+    assert 8 <= len(resent) <= 16, resent
+    assert {t for _, t in resent} == {current}
+    gaps = [b[0] - a[0] for a, b in zip(resent, resent[1:])]
+    assert min(gaps) > 0.012 and 0.017 < sum(gaps) / len(gaps) < 0.03
+    # AND WHEN an answer for an old frame comes, the sim still does not step
+    ap.answer(current - 4000, [0.0] * 4, armed=False)
+    msg = None
+    while msg is None or msg.get_type() != "HIL_SENSOR":
+        msg = ap.recv(1.0)
+    assert msg.time_usec == current
+    # AND WHEN the right answer comes, the next frame follows
+    ap.last_time = current
+    ap.answer(current, [0.0] * 4, armed=False)
+    assert ap.frame().time_usec == current + 4000
+    # AND the exit log counts the resends and the one stale answer
+    assert sim.stop() == 0
+    assert _counter(sim.log, "resends") >= len(resent)
+    assert _counter(sim.log, "stale answers dropped") == 1
+
+
+def test_sigterm_flushes_the_truth_file_and_exits_cleanly(sim_factory, autopilot_factory):
+    # GIVEN a simulator that has served 100 frames
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 100)
+    # WHEN it gets SIGTERM
+    code = sim.stop(signal.SIGTERM)
+    # THEN it exits 0, says why with its counters, and the truth file has one row per frame
+    assert code == 0
+    assert "exit (SIGTERM): 101 frames" in sim.log
+    truth = read_truth(sim.truth)
+    assert len(truth["time_s"]) == 101
+    assert truth["time_s"][-1] == pytest.approx(0.4)
+    assert sim.truth.read_text().startswith(HEADER)
+
+
+def test_sigint_exits_cleanly_too(sim_factory, autopilot_factory):
+    # GIVEN a connected simulator
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 3)
+    # WHEN it gets SIGINT (Ctrl-C)
+    # THEN it exits 0 with its exit line and the truth rows
+    assert sim.stop(signal.SIGINT) == 0
+    assert "exit (SIGINT): 4 frames" in sim.log
+    assert len(read_truth(sim.truth)["time_s"]) == 4
+
+
+def test_exits_by_itself_when_the_autopilot_falls_silent(sim_factory, autopilot_factory):
+    # GIVEN a simulator with a short idle limit and a few frames served
+    sim = sim_factory("--idle-exit", "0.5")
+    ap = autopilot_factory(sim.port)
+    ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 10)
+    # WHEN the autopilot goes silent
+    # THEN the simulator exits 0 on its own within a few seconds and says why
+    assert sim.proc.wait(timeout=5.0) == 0
+    assert "autopilot silent for 0.5 s (wall): exiting" in sim.log
+    assert len(read_truth(sim.truth)["time_s"]) == 11
+
+
+# ---------------------------------------------------------------- (d) determinism
+
+def _closed_loop(frame):
+    """A crude altitude hold on the baro and a rate damper on the gyro: the commands
+    depend on the sensor noise, so the noise reaches the true state."""
+    s = frame.sensor
+    climb = 0.74 + 0.02 * (HOME[2] + 1.0 - s.pressure_alt)
+    damp = 0.01 * s.ygyro
+    return [climb - damp, climb, climb + damp, climb], True
+
+
+def _flight(sim_factory, autopilot_factory, tmp_name, *args):
+    sim = sim_factory(*args, truth=tmp_name)
+    ap = autopilot_factory(sim.port)
+    ap.fly(ap.connect(), _closed_loop, 500)
+    assert sim.stop() == 0
+    return sim.truth.read_bytes()
+
+
+def test_same_seed_same_truth_byte_for_byte(sim_factory, autopilot_factory):
+    # GIVEN two lockstep runs with the noisy profile, the same seed and the same autopilot
+    a = _flight(sim_factory, autopilot_factory, "a.csv", "--sensors", "gps", "--seed", "3")
+    b = _flight(sim_factory, autopilot_factory, "b.csv", "--sensors", "gps", "--seed", "3")
+    # WHEN their truth files are compared
+    # THEN they are identical, byte for byte, and the vehicle did fly
+    assert a == b
+    assert a.count(b"\n") == 502
+    up = float(a.splitlines()[-1].split(b",")[3])
+    assert up > 0.3
+
+
+def test_another_seed_gives_another_flight(sim_factory, autopilot_factory):
+    # GIVEN two lockstep runs with the noisy profile and different seeds
+    a = _flight(sim_factory, autopilot_factory, "a.csv", "--sensors", "gps", "--seed", "3")
+    b = _flight(sim_factory, autopilot_factory, "b.csv", "--sensors", "gps", "--seed", "4")
+    # THEN the truth differs (same length, different state)
+    assert a != b and a.count(b"\n") == b.count(b"\n")
+
+
+# ---------------------------------------------------------------- (e) disarmed, bad commands
+
+def test_disarmed_commands_keep_the_rotors_stopped(sim_factory, autopilot_factory):
+    # GIVEN the vehicle on the ground
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN full controls come with the armed bit clear, then the same controls armed
+    frames = ap.fly(ap.connect(), _hold([1.0] * 4, armed=False), 50)
+    frames += ap.fly(frames.pop(), _hold([1.0] * 4, armed=True), 10)[1:]
+    assert sim.stop() == 0
+    truth = read_truth(sim.truth)
+    # THEN while disarmed the rotors never turn and the vehicle stays put; armed, they spin up
+    disarmed = slice(0, 51)
+    for i in range(1, 5):
+        assert max(truth[f"omega{i}_rad_s"][disarmed]) == 0.0
+        assert truth[f"omega{i}_rad_s"][-1] > 300.0
+    assert max(truth["up_m"][disarmed]) == 0.0 and max(truth["armed"][disarmed]) == 0.0
+    assert truth["armed"][-1] == 1.0
+    assert frames[50].sensor.zacc == pytest.approx(-G, abs=1e-5)
+
+
+def test_nan_and_out_of_range_controls_are_made_safe_and_counted(sim_factory, autopilot_factory):
+    # GIVEN the vehicle on the ground
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN rotor 1 gets NaN, rotor 2 gets 1.5, rotor 3 gets -0.5 and rotor 4 gets 0.5, 40 times
+    ap.fly(ap.connect(), _hold([math.nan, 1.5, -0.5, 0.5]), 40)
+    assert sim.stop() == 0
+    truth = read_truth(sim.truth)
+    # THEN NaN and -0.5 stop their rotors, 1.5 is clamped to the top speed, 0.5 is half,
+    # and the exit log counts 40 NaN commands
+    assert max(truth["omega1_rad_s"]) == 0.0 and max(truth["omega3_rad_s"]) == 0.0
+    assert 0.99 * 877.0 < truth["omega2_rad_s"][-1] <= 877.0
+    assert truth["omega4_rad_s"][-1] == pytest.approx(0.5 * 877.0, rel=1e-3)
+    assert _counter(sim.log, "NaN commands") == 40
+
+
+# ---------------------------------------------------------------- real time
+
+def _pump(ap, seconds, command=None):
+    """Read frames for `seconds` of wall time, answering each with `command` if given."""
+    frames = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        msg = ap.recv(0.05)
+        if msg is not None and msg.get_type() == "HIL_SENSOR":
+            frames.append(msg.time_usec)
+            if command is not None:
+                ap.answer(msg.time_usec, command)
+    return frames
+
+
+def test_real_time_mode_paces_frames_and_cuts_motors_without_commands(sim_factory,
+                                                                      autopilot_factory):
+    # GIVEN a simulator at 5x real time
+    sim = sim_factory("--speed", "5")
+    ap = autopilot_factory(sim.port)
+    ap.connect()
+    # WHEN the autopilot commands the rotors to 0.5 for 0.6 s of wall time
+    t0 = time.monotonic()
+    times = _pump(ap, 0.6, [0.5] * 4)
+    wall = time.monotonic() - t0
+    # THEN about 5 x 0.6 s = 3 s of simulated time went by (paced, not as fast as possible)
+    sim_s = (times[-1] - times[0]) / 1e6
+    assert sim_s == pytest.approx(5.0 * wall, rel=0.25)
+    # AND WHEN the commands stop for a second, the simulator keeps running, cuts the motors
+    # after 0.5 s and says so
+    _pump(ap, 1.0)
+    assert "motors cut" in sim.log
+    # AND WHEN commands return, it says so
+    _pump(ap, 0.3, [0.5] * 4)
+    assert sim.stop() == 0
+    assert "actuator commands resumed" in sim.log
+    truth = read_truth(sim.truth)
+    # the rotors ran at 0.5 x 877 before the cut, stopped after it, and spun up again
+    omega = truth["omega1_rad_s"]
+    assert max(omega) == pytest.approx(0.5 * 877.0, rel=1e-3)
+    stopped = [i for i, a in enumerate(truth["armed"]) if a == 0.0 and i > 100]
+    assert stopped and min(omega[stopped[0]:stopped[0] + 2000]) < 1.0
+    assert omega[-1] > 200.0
+    assert _counter(sim.log, "motor cuts") == 1
+
+
+def test_real_time_mode_holds_the_last_command(sim_factory, autopilot_factory):
+    # GIVEN a real-time simulator whose autopilot sent a few commands
+    sim = sim_factory("--speed", "1")
+    ap = autopilot_factory(sim.port)
+    ap.connect()
+    _pump(ap, 0.2, [0.5] * 4)
+    # WHEN no command comes for 0.3 s (less than the 0.5 s cut)
+    _pump(ap, 0.3)
+    assert sim.stop() == 0
+    # THEN the rotors held their speed to the end and no cut was logged
+    truth = read_truth(sim.truth)
+    assert truth["omega1_rad_s"][-1] == pytest.approx(0.5 * 877.0, rel=1e-3)
+    assert "motors cut" not in sim.log
+
+
+# ---------------------------------------------------------------- command line
+
+def test_bad_profile_and_busy_port_fail_with_a_message(sim_factory, tmp_path):
+    # GIVEN a simulator bound to a port
+    sim = sim_factory()
+    # WHEN another starts on the same instance, and another with an unknown profile
+    busy = subprocess.run([sys.executable, "-m", "sitl", "--port", str(sim.port)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=30)
+    bad = subprocess.run([sys.executable, "-m", "sitl", "--port", str(_free_port()),
+                          "--sensors", "lidar"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=30)
+    # THEN they exit non-zero and say why
+    assert busy.returncode == 1 and f"cannot bind udp 127.0.0.1:{sim.port}" in busy.stderr
+    assert bad.returncode == 2 and "no sensor profile 'lidar'" in bad.stderr
+
+
+def test_start_line_names_port_mode_sensors_and_seed(sim_factory):
+    # GIVEN a simulator started with options
+    sim = sim_factory("--sensors", "rtk", "--seed", "12", "--speed", "2")
+    # THEN its first log line says port, mode, sensors and seed
+    first = sim.log.splitlines()[0]
+    assert f"udp 127.0.0.1:{sim.port}" in first
+    assert "real time x2" in first and "sensors rtk" in first and "seed 12" in first
