@@ -33,6 +33,7 @@ from autopilot.vehicle.params import VehicleParams
 __all__ = ["AutopilotConfig", "Autopilot"]
 
 HEARTBEAT_PERIOD_S = 1.0        # wall clock
+GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 Hz
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
 
 
@@ -57,7 +58,7 @@ class Autopilot:
         self.mixer = InverseMixer(cfg.vehicle)
         self.estimator = ComplementaryEstimator(cfg.estimator, cfg.vehicle.gravity_m_s2)
         self.nav = Navigator(cfg.navigator)
-        self.commander = Commander(self.nav, self._make_executor)
+        self.commander = Commander(self.nav, self._make_executor, self.estimator.name)
         self.sim = SimLink(cfg.sim_url, cfg.system_id)
         self.gcs = GcsLinks(cfg.gcs_urls, cfg.system_id)
         self.missions = MissionServer(self.gcs.mav, system_id=cfg.system_id)
@@ -77,6 +78,7 @@ class Autopilot:
         self._last_seq = None
         self._estimate = None
         self._reference = None
+        self._announced_state = None
         self.commander.say(mavlink.MAV_SEVERITY_INFO,
                            f"quadpilot: estimator {self.estimator.name}, LQR at "
                            f"{cfg.controller.rate_hz:g} Hz")
@@ -86,12 +88,16 @@ class Autopilot:
 
     # -- the loop ------------------------------------------------------------------
     def run(self) -> None:
-        next_heartbeat = 0.0
+        next_heartbeat = next_poll = 0.0
         last_frame_wall = None
         silent_reported = False
         while self.running:
             now = time.monotonic()
-            if now >= next_heartbeat:
+            state = (self.commander.armed, self.commander.mode)
+            if now >= next_heartbeat or state != self._announced_state:
+                # 1 Hz on the wall clock, and at once when arming or mode change, so a
+                # ground station sees it without waiting a second (many sim seconds).
+                self._announced_state = state
                 self.sim.send_heartbeat()
                 self.gcs.send(telemetry.heartbeat(self.gcs.mav, self.commander.mode.custom_mode,
                                                   self.commander.armed))
@@ -105,7 +111,12 @@ class Autopilot:
                     and time.monotonic() - last_frame_wall > SIM_SILENCE_S:
                 silent_reported = True
                 print("autopilot: simulator silent", file=sys.stderr)
-            self._serve_gcs(time.monotonic())
+            now = time.monotonic()
+            if now >= next_poll:
+                # Not every frame: in lockstep a frame lasts ~100 us of wall time, and
+                # draining every link each time would cost more than the controller.
+                next_poll = now + GCS_POLL_PERIOD_S
+                self._serve_gcs(now)
             self._send_status_texts()
 
     def _on_frame(self, frame: SimFrame) -> None:

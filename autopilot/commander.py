@@ -42,8 +42,10 @@ class Commander:
     make_executor : builds a mission executor from (items, origin) when a mission starts.
     """
 
-    def __init__(self, navigator: Navigator, make_executor: Callable):
+    def __init__(self, navigator: Navigator, make_executor: Callable,
+                 estimator_name: str = "unknown"):
         self.nav = navigator
+        self.estimator_name = estimator_name
         self.make_executor = make_executor
         self.armed = False
         self.mode = FlightMode.AUTO_LOITER
@@ -118,7 +120,7 @@ class Commander:
         self.armed = True
         self.nav.home_m = np.array(est.position_m)
         self.home_set = True
-        self.say(MAV.MAV_SEVERITY_INFO, "Armed")
+        self.say(MAV.MAV_SEVERITY_INFO, f"Armed (estimator {self.estimator_name})")
         # A mode chosen while disarmed starts now (PX4: arm in Mission or Takeoff).
         self._enter(self.mode, t_s)
         return MAV.MAV_RESULT_ACCEPTED

@@ -159,8 +159,9 @@ class ComplementaryEstimator:
         if imu.time_s - self._init_start_s < self.config.init_time_s:
             return
         fx, fy, fz = (a / self._init_count for a in self._init_accel)
-        roll = math.atan2(-fy, fz)
-        pitch = math.atan2(fx, math.hypot(fy, fz))
+        # At rest f = R' (0, 0, g) = g (-sin pitch, cos pitch sin roll, cos pitch cos roll)
+        roll = math.atan2(fy, fz)
+        pitch = math.atan2(-fx, math.hypot(fy, fz))
         level = euler_to_quat(roll, pitch, 0.0)
         self._q = euler_to_quat(roll, pitch, self._mag_heading(level, mag))
         self.origin = (gps.lat_deg, gps.lon_deg, gps.alt_m)

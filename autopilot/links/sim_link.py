@@ -112,13 +112,25 @@ class SimLink:
                 return frames
 
     def _decode(self, data: bytes, received_ns: int) -> SimFrame | None:
-        # Ground truth is not for the autopilot: skip it from the MAVLink 2 header's
-        # message id (bytes 7..9) without paying for a decode.
-        if len(data) > 10 and data[0] == 0xFD and data[7] == _MSG_TRUTH and not data[8] \
-                and not data[9]:
-            return None
+        """The frame a datagram closes, if any (a datagram may hold several messages)."""
+        frame = None
+        offset, size = 0, len(data)
+        while offset < size:
+            if data[offset] != 0xFD or offset + 10 > size:
+                self.malformed += 1  # not MAVLink 2 framing: drop the rest
+                return frame
+            end = offset + 12 + data[offset + 1] + (13 if data[offset + 2] & 1 else 0)
+            # Ground truth is not for the autopilot: skip it by the header's message id
+            # (bytes 7..9) without paying for a decode.
+            if not (data[offset + 7] == _MSG_TRUTH and not data[offset + 8]
+                    and not data[offset + 9]):
+                frame = self._message(data[offset:end], received_ns) or frame
+            offset = end
+        return frame
+
+    def _message(self, packet: bytes, received_ns: int) -> SimFrame | None:
         try:
-            m = self.mav.decode(bytearray(data))
+            m = self.mav.decode(bytearray(packet))
         except Exception:  # pymavlink raises MAVError or struct errors on junk
             self.malformed += 1
             return None
