@@ -118,6 +118,7 @@ class Autopilot:
                 next_poll = now + GCS_POLL_PERIOD_S
                 self._serve_gcs(now)
             self._send_status_texts()
+            self.gcs.flush()
 
     def _on_frame(self, frame: SimFrame) -> None:
         if frame.time_usec == self.last_frame_usec:

@@ -19,9 +19,11 @@ __all__ = ["StreamSchedule", "DEFAULT_RATES_HZ", "attitude", "local_position",
            "position_target", "global_position", "gps_global_origin", "home_position",
            "sys_status", "extended_sys_state", "heartbeat"]
 
-#: Stream rates on the simulated clock [Hz].
+#: Stream rates on the simulated clock [Hz]. 25 Hz is enough to measure a flight to
+#: well below a millimetre (positions come with velocities: Hermite interpolation),
+#: and in lockstep at 20x every message costs both ends CPU.
 DEFAULT_RATES_HZ = {
-    "ATTITUDE": 50.0, "LOCAL_POSITION_NED": 50.0, "POSITION_TARGET_LOCAL_NED": 50.0,
+    "ATTITUDE": 25.0, "LOCAL_POSITION_NED": 25.0, "POSITION_TARGET_LOCAL_NED": 25.0,
     "GLOBAL_POSITION_INT": 10.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 1.0, "GPS_GLOBAL_ORIGIN": 1.0, "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 1.0,

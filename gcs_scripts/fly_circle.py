@@ -126,7 +126,8 @@ class FlightRecorder:
         self.loiter_item, self.loiter_seq = loiter_item, loiter_seq
         self.item_names = {it.seq: result_name("MAV_CMD", it.command).removeprefix("MAV_CMD_")
                            for it in items}
-        self.ref_t, self.ref_p, self.est_t, self.est_p = [], [], [], []
+        self.ref_t, self.ref_p, self.ref_v = [], [], []
+        self.est_t, self.est_p, self.est_v = [], [], []
         self.origin: tuple[float, float, float] | None = None
         self.mission_current: list[tuple[float, int]] = []
         self.named: dict[str, float] = {}
@@ -176,11 +177,13 @@ class FlightRecorder:
     def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:
         self.ref_t.append(m.time_boot_ms / 1000.0)
         self.ref_p.append((m.x, m.y, m.z))
+        self.ref_v.append((m.vx, m.vy, m.vz))
         self._count_turns(m.x, m.y)
 
     def _on_LOCAL_POSITION_NED(self, m) -> None:
         self.est_t.append(m.time_boot_ms / 1000.0)
         self.est_p.append((m.x, m.y, m.z))
+        self.est_v.append((m.vx, m.vy, m.vz))
 
     def _on_GPS_GLOBAL_ORIGIN(self, m) -> None:
         origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
@@ -266,8 +269,10 @@ class FlightRecorder:
         if math.isnan(sim_end):   # not disarmed (a failed flight): up to the last message
             sim_end, wall_end = self.sim_s, time.monotonic()
         return rpt.Telemetry(
-            reference=rpt.Series.from_samples(self.ref_t, self.ref_p) if self.ref_t else rpt.Series.empty(),
-            estimate=rpt.Series.from_samples(self.est_t, self.est_p) if self.est_t else rpt.Series.empty(),
+            reference=(rpt.Series.from_samples(self.ref_t, self.ref_p, self.ref_v)
+                       if self.ref_t else rpt.Series.empty()),
+            estimate=(rpt.Series.from_samples(self.est_t, self.est_p, self.est_v)
+                      if self.est_t else rpt.Series.empty()),
             origin=self.origin, mission_current=list(self.mission_current),
             named_values=dict(self.named), estimator=self.estimator,
             sim_start_s=self.sim_start_s, sim_end_s=sim_end,

@@ -9,9 +9,9 @@ origin at the GPS_GLOBAL_ORIGIN it publishes):
   processes need not share a home;
 - POSITION_TARGET_LOCAL_NED (the reference) and LOCAL_POSITION_NED (the estimate),
   stamped with time_boot_ms on the simulated clock (= truth time_s * 1000), are
-  interpolated linearly per axis onto the truth times, only inside the span they cover.
-  At 50 Hz on the paper's circle linear interpolation cuts the chord by at most
-  R (w dt)^2 / 8 = 5e-5 m, the floor of these figures.
+  interpolated onto the truth times, only inside the span they cover: cubic Hermite
+  with the velocities both messages carry (on the paper's circle at 25 Hz the error is
+  below R (w dt)^4 / 384 = 7e-10 m), linear where a series has no velocities.
 
 The circle segment is the interval in which the mission's current item is the
 LOITER_TURNS item (MISSION_CURRENT changes, stamped with the latest time_boot_ms
@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 import pymap3d
 
 from experiments.metrics import rms_by_axis, tracking_figures
@@ -52,13 +53,16 @@ _NAMED = {"saturated_fraction": "SAT_FRAC", "p50": "CYC_P50", "p99": "CYC_P99", 
 # ---------------------------------------------------------------------------- inputs
 @dataclass(frozen=True)
 class Series:
-    """A position stream: time_s (N,) [s, simulated], ned_m (N, 3) [m], sorted by time."""
+    """A position stream: time_s (N,) [s, simulated], ned_m (N, 3) [m], sorted by time,
+    and optionally its velocity vel_ned_m_s (N, 3) [m/s]."""
 
     time_s: np.ndarray
     ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray | None = None
 
     @classmethod
-    def from_samples(cls, time_s: Sequence[float], ned_m: Sequence[Sequence[float]]) -> "Series":
+    def from_samples(cls, time_s: Sequence[float], ned_m: Sequence[Sequence[float]],
+                     vel_ned_m_s: Sequence[Sequence[float]] | None = None) -> "Series":
         """Sort samples by time; of samples with equal time keep the one received last."""
         t = np.asarray(time_s, dtype=float).reshape(-1)
         p = np.asarray(ned_m, dtype=float).reshape(-1, 3)
@@ -67,7 +71,10 @@ class Series:
         order = np.argsort(t, kind="stable")
         t, p = t[order], p[order]
         keep = np.r_[t[1:] != t[:-1], True] if len(t) else np.zeros(0, bool)
-        return cls(t[keep], p[keep])
+        v = None
+        if vel_ned_m_s is not None:
+            v = np.asarray(vel_ned_m_s, dtype=float).reshape(-1, 3)[order][keep]
+        return cls(t[keep], p[keep], v)
 
     @classmethod
     def empty(cls) -> "Series":
@@ -77,15 +84,16 @@ class Series:
         return len(self.time_s)
 
     def at(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Linear interpolation per axis at `time_s`; returns (values (M, 3), inside mask).
-
-        Values outside the span this series covers are NaN.
-        """
+        """Interpolation per axis at `time_s` (cubic Hermite with velocities, else
+        linear); returns (values (M, 3), inside mask). Outside the span: NaN."""
         t = np.asarray(time_s, dtype=float)
         out = np.full((len(t), 3), np.nan)
         if len(self) == 0:
             return out, np.zeros(len(t), bool)
         inside = (t >= self.time_s[0]) & (t <= self.time_s[-1])
+        if self.vel_ned_m_s is not None and len(self) > 1:
+            out[inside] = CubicHermiteSpline(self.time_s, self.ned_m, self.vel_ned_m_s)(t[inside])
+            return out, inside
         for k in range(3):
             out[inside, k] = np.interp(t[inside], self.time_s, self.ned_m[:, k])
         return out, inside
@@ -357,7 +365,7 @@ def analyse(truth: dict[str, np.ndarray] | None, telemetry: Telemetry,
         return Analysis(t, p_truth, ref, est, None, figures, notes)
     ref_t = telemetry.reference.time_s
     on_circle = (ref_t >= span[0]) & (ref_t <= span[1])
-    ref_circle = Series(ref_t[on_circle], telemetry.reference.ned_m[on_circle])
+    ref_circle = Series(ref_t[on_circle], telemetry.reference.ned_m[on_circle])  # positions only
     turned, _, _ = turned_angle(ref_circle.ned_m, circle.centre_ne_m)
     laps_flown = float(turned.max() / _TWO_PI) if len(turned) else 0.0
     fit = CircleFit(circle, span[0], span[1], lap_start_times(ref_circle.time_s, turned),

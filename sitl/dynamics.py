@@ -32,7 +32,7 @@ import numpy as np
 from autopilot.vehicle.params import VehicleParams
 from sitl.motors import MotorModel
 
-__all__ = ["PlantConstants", "state_derivative", "f", "rk4_step", "specific_force_body",
+__all__ = ["PlantConstants", "rotor_terms", "state_derivative", "f", "rk4_step", "specific_force_body",
            "hover_state", "STATE_SIZE"]
 
 STATE_SIZE = 13
@@ -58,31 +58,58 @@ class PlantConstants:
         self.jr_iyy = p.rotor_inertia_kg_m2 / p.iyy_kg_m2
 
 
-def state_derivative(x, w, c: PlantConstants) -> list[float]:
-    """dx/dt for state `x` (13 floats) and rotor speeds `w` (4 floats) [rad/s]."""
-    _, _, z, vx, vy, vz, qw, qx, qy, qz, p, q, r = x
+def rotor_terms(w, c: PlantConstants) -> tuple[float, float, float, float, float, float]:
+    """What rotor speeds `w` [rad/s] contribute: (T/m, the three torques over their
+    inertias, and the gyroscopic factors Jr wG / Ixx, Jr wG / Iyy).
+
+    Separate from ``state_derivative`` because RK4's two middle stages share one rotor
+    speed: computed once, used twice.
+    """
     w1, w2, w3, w4 = w
     # Signed squares: a real motor never reverses (MotorModel clamps at 0), but the
     # paper's idealised actuators may ask for negative thrust, and then it reverses.
     s1, s2, s3, s4 = w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4)
-    thrust_per_m = c.cT * (s1 + s2 + s3 + s4) / c.m
+    w_gamma = w1 - w2 + w3 - w4
+    return (c.cT * (s1 + s2 + s3 + s4) / c.m, c.dcT * (s2 - s4) / c.ixx,
+            c.dcT * (s3 - s1) / c.iyy, c.cQ * (s2 + s4 - s1 - s3) / c.izz,
+            c.jr_ixx * w_gamma, c.jr_iyy * w_gamma)
+
+
+def state_derivative(x, w, c: PlantConstants) -> list[float]:
+    """dx/dt for state `x` (13 floats) and rotor speeds `w` (4 floats) [rad/s]."""
+    return _derivative(x, rotor_terms(w, c), c)
+
+
+def _derivative(x, rotors, c: PlantConstants) -> list[float]:
+    _, _, z, vx, vy, vz, qw, qx, qy, qz, p, q, r = x
+    return _rates(z, vx, vy, vz, qw, qx, qy, qz, p, q, r, rotors, c)
+
+
+def _derivative_at(x, k, h: float, rotors, c: PlantConstants) -> list[float]:
+    """dx/dt at the RK4 stage state x + h k, without building that state as a list."""
+    return _rates(x[2] + h * k[2], x[3] + h * k[3], x[4] + h * k[4], x[5] + h * k[5],
+                  x[6] + h * k[6], x[7] + h * k[7], x[8] + h * k[8], x[9] + h * k[9],
+                  x[10] + h * k[10], x[11] + h * k[11], x[12] + h * k[12], rotors, c)
+
+
+def _rates(z, vx, vy, vz, qw, qx, qy, qz, p, q, r, rotors, c: PlantConstants) -> list[float]:
+    thrust_per_m, dp_tau, dq_tau, dr_tau, gyro_p, gyro_q = rotors
+    drag = c.drag_per_m
     # Thrust direction: third column of the body-to-world rotation.
-    ax = 2.0 * (qx * qz + qw * qy) * thrust_per_m - c.drag_per_m * vx
-    ay = 2.0 * (qy * qz - qw * qx) * thrust_per_m - c.drag_per_m * vy
-    az = (1.0 - 2.0 * (qx * qx + qy * qy)) * thrust_per_m - c.g - c.drag_per_m * vz
+    ax = 2.0 * (qx * qz + qw * qy) * thrust_per_m - drag * vx
+    ay = 2.0 * (qy * qz - qw * qx) * thrust_per_m - drag * vy
+    az = (1.0 - 2.0 * (qx * qx + qy * qy)) * thrust_per_m - c.g - drag * vz
     if z <= GROUND_Z_M and vz <= 0.0 and az <= 0.0:
         # Resting on (or pressed into) the ground, which takes the load.
         return [vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-    w_gamma = w1 - w2 + w3 - w4
-    p_dot = c.a_p * q * r - c.jr_ixx * q * w_gamma + c.dcT * (s2 - s4) / c.ixx
-    q_dot = c.a_q * p * r + c.jr_iyy * p * w_gamma + c.dcT * (s3 - s1) / c.iyy
-    r_dot = c.a_r * p * q + c.cQ * (s2 + s4 - s1 - s3) / c.izz
     return [vx, vy, vz, ax, ay, az,
             0.5 * (-qx * p - qy * q - qz * r),
             0.5 * (qw * p + qy * r - qz * q),
             0.5 * (qw * q + qz * p - qx * r),
             0.5 * (qw * r + qx * q - qy * p),
-            p_dot, q_dot, r_dot]
+            c.a_p * q * r - gyro_p * q + dp_tau,
+            c.a_q * p * r + gyro_q * p + dq_tau,
+            c.a_r * p * q + dr_tau]
 
 
 def f(t: float, x: np.ndarray, u: np.ndarray, params: VehicleParams) -> np.ndarray:
@@ -105,10 +132,11 @@ def rk4_step(x: list[float], omega_rad_s: list[float], omega_cmd_rad_s: list[flo
     cmd = motors.clamp(omega_cmd_rad_s)
     w_start, w_half, w_full = motors.stage_speeds(omega_rad_s, cmd)
     h2 = 0.5 * dt_s
-    k1 = state_derivative(x, w_start, c)
-    k2 = state_derivative([xi + h2 * ki for xi, ki in zip(x, k1)], w_half, c)
-    k3 = state_derivative([xi + h2 * ki for xi, ki in zip(x, k2)], w_half, c)
-    k4 = state_derivative([xi + dt_s * ki for xi, ki in zip(x, k3)], w_full, c)
+    mid = rotor_terms(w_half, c)
+    k1 = _derivative(x, rotor_terms(w_start, c), c)
+    k2 = _derivative_at(x, k1, h2, mid, c)
+    k3 = _derivative_at(x, k2, h2, mid, c)
+    k4 = _derivative_at(x, k3, dt_s, rotor_terms(w_full, c), c)
     h6 = dt_s / 6.0
     xn = [xi + h6 * (a + 2.0 * (b + d) + e) for xi, a, b, d, e in zip(x, k1, k2, k3, k4)]
     inv_norm = 1.0 / math.sqrt(xn[6] * xn[6] + xn[7] * xn[7] + xn[8] * xn[8] + xn[9] * xn[9])

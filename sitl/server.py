@@ -4,7 +4,8 @@
 Two parts:
 
 - `Simulation` (no I/O): the plant, the motors, the sensors and the MAVLink encoding of
-  one sensor frame. ``datagrams()`` gives the frame's packed messages, ``command()``
+  one sensor frame. ``datagrams()`` gives the frame's packed sensor messages and
+  ``truth_datagram()`` its ground truth (sent last, off the critical path), ``command()``
   takes an HIL_ACTUATOR_CONTROLS, ``advance()`` integrates one frame (4 ms: 4 RK4
   steps of 1 ms with the command held).
 - `serve` (the socket): the lockstep loop or the real-time loop, each one readable
@@ -149,8 +150,8 @@ class Simulation:
         return data
 
     def datagrams(self) -> list[bytes]:
-        """The current frame's packed messages, in order: HIL_GPS (when due),
-        HIL_STATE_QUATERNION, HIL_SENSOR."""
+        """The current frame's sensor messages, packed, in order: HIL_GPS (when due),
+        HIL_SENSOR. ``truth_datagram`` gives the frame's HIL_STATE_QUATERNION."""
         k, x = self.frame, self.x
         t_us = k * FRAME_US
         gps_due = self.suite.gps_due(k)
@@ -164,10 +165,18 @@ class Simulation:
         force_flu = specific_force_body(x, self.omega, self.consts)
         q_flu = (x[6], x[7], x[8], x[9])
         rates_flu = (x[10], x[11], x[12])
-        out.append(self._pack(self._hil_state(t_us, geo, force_flu, rates_flu)))
+        self._truth_inputs = (t_us, geo, force_flu, rates_flu)
         out.append(self._pack(mavlink.MAVLink_hil_sensor_message(
             t_us, *self.suite.hil_sensor(k, force_flu, rates_flu, q_flu, geo[2]))))
         return out
+
+    def truth_datagram(self) -> bytes:
+        """HIL_STATE_QUATERNION of the frame ``datagrams`` last built (ground truth).
+
+        Sent after HIL_SENSOR: it is for logs only, so packing it waits until the
+        autopilot is already computing its answer.
+        """
+        return self._pack(self._hil_state(*self._truth_inputs))
 
     def _hil_state(self, t_us: int, geo, force_flu, rates_flu):
         x = self.x
@@ -447,6 +456,8 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         datagrams = sim.datagrams()
         stats.frames += 1  # before sending: a frame the autopilot saw is always counted
         link.send(datagrams)
+        datagrams.append(sim.truth_datagram())  # off the critical path; resent with the rest
+        link.send(datagrams[-1:])
         if truth is not None:  # written while the autopilot computes its answer
             sim.write_truth(truth)
         now = time.monotonic()
@@ -507,6 +518,7 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         datagrams = sim.datagrams()
         stats.frames += 1
         link.send(datagrams)
+        link.send([sim.truth_datagram()])
         if truth is not None:
             sim.write_truth(truth)
         stats.busy_s += perf() - mark

@@ -353,3 +353,20 @@ def test_tracking_png_is_written(tmp_path):
     path = plot_tracking(a, tmp_path / "tracking.png", title="synthetic 0.2 s lag")
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20000
+
+
+def test_positions_with_velocities_interpolate_to_well_below_a_millimetre():
+    # GIVEN the paper's circle sampled at 25 Hz with its velocity, as the autopilot sends it
+    w, r = 2 * math.pi / 20.0, 10.0
+    t = np.arange(0.0, 20.0, 0.04)
+    pos = np.c_[r * np.cos(w * t), r * np.sin(w * t), np.zeros_like(t)]
+    vel = np.c_[-r * w * np.sin(w * t), r * w * np.cos(w * t), np.zeros_like(t)]
+    # WHEN it is read at 250 Hz
+    tq = np.arange(0.0, 19.96, 0.004)
+    hermite, inside = rpt.Series.from_samples(t, pos, vel).at(tq)
+    linear, _ = rpt.Series.from_samples(t, pos).at(tq)
+    exact = np.c_[r * np.cos(w * tq), r * np.sin(w * tq), np.zeros_like(tq)]
+    # THEN Hermite is within R (w dt)^4 / 384 (~7e-10 m); linear cuts the chord by R (w dt)^2 / 8
+    assert inside.all()
+    assert np.abs(hermite - exact).max() < 1e-8
+    assert 1.5e-4 < np.abs(linear - exact).max() < 2.5e-4  # 2e-4 m

@@ -390,9 +390,10 @@ class FakeAutopilot(threading.Thread):
                 c.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
                                  4 << 16 | 4 << 24, 4 if self.armed else 3)
                 next_hb = time.monotonic() + 0.2
-            seq, ref = (0, (10.0, 0.0, 0.0)) if self.t0 is None else self.reference(now - self.t0)
-            if self.takeoff is not None:
-                ref = self.takeoff_reference(now)
+            seq, ref = self.reference_at(now)
+            # Velocity as the real autopilot sends it (the report interpolates with it)
+            vel = [(a - b) / 2e-3 for a, b in zip(self.reference_at(now + 1e-3)[1],
+                                                   self.reference_at(now - 1e-3)[1])]
             ms = int(round(now * 1000))
             self.truth_rows.append((now, [r + o for r, o in zip(ref, self.truth_offset)], self.armed))
             if k % 5 == 0:   # 50 Hz telemetry
@@ -400,8 +401,8 @@ class FakeAutopilot(threading.Thread):
                     self.current = seq
                     c.mission_current_send(seq)
                 c.position_target_local_ned_send(ms, mavlink.MAV_FRAME_LOCAL_NED, 0, *ref,
-                                                 0, 0, 0, 0, 0, 0, 0, 0)
-                c.local_position_ned_send(ms, *ref, 0, 0, 0)
+                                                 *vel, 0, 0, 0, 0, 0)
+                c.local_position_ned_send(ms, *ref, *vel)
                 landed = mavlink.MAV_LANDED_STATE_ON_GROUND
                 if self.t0 is not None and 0 < now - self.t0 < self.t_down:
                     landed = mavlink.MAV_LANDED_STATE_IN_AIR
@@ -431,6 +432,12 @@ class FakeAutopilot(threading.Thread):
                                     (b"CYC_MAX", 400.0)):
                     c.named_value_float_send(ms, name, value)
             now, k = round(now + self.STEP_S, 6), k + 1
+
+    def reference_at(self, now):
+        """(seq, NED) of the reference at wall time `now`."""
+        if self.takeoff is not None:
+            return 0, self.takeoff_reference(now)
+        return (0, (10.0, 0.0, 0.0)) if self.t0 is None else self.reference(now - self.t0)
 
     def takeoff_reference(self, now):
         start, height, land = self.takeoff
@@ -511,7 +518,7 @@ def test_fly_circle_flies_a_fake_autopilot_and_reports(tmp_path, fake_autopilot,
     # and the report finds the 2 cm
     report = json.loads((out / "report.json").read_text())
     assert report["rms_error_m"]["x"] == pytest.approx(0.02, abs=5e-4)
-    # (the 50 Hz reference interpolated linearly cuts the chord by R (w dt)^2 / 8)
+    # (the 50 Hz reference, interpolated with its velocity, is exact to well below this)
     sag = 10.0 * (2 * math.pi / FakeAutopilot.LAP_S * 0.02) ** 2 / 8
     assert report["rms_error_m"]["y"] < 2 * sag and report["rms_error_m"]["z"] < 1e-4
     assert report["rms_error_steady_m"]["x"] == pytest.approx(0.02, abs=5e-4)

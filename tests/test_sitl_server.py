@@ -139,8 +139,8 @@ class FakeAutopilot:
         return self.rx.decode(bytearray(data))
 
     def frame(self, timeout: float = 5.0, new_only: bool = True) -> Frame:
-        """The next frame (GPS?, STATE, SENSOR). A resent frame already answered is answered
-        again with the last command and skipped, as the real autopilot does."""
+        """The next frame (GPS?, SENSOR, then its STATE). A resent frame already answered is
+        answered again with the last command and skipped, as the real autopilot does."""
         gps = state = None
         order = []
         deadline = time.monotonic() + timeout
@@ -153,14 +153,18 @@ class FakeAutopilot:
             if name == "HIL_GPS":
                 gps = msg
             elif name == "HIL_STATE_QUATERNION":
-                state = msg
+                order.pop()  # the truth of a frame already returned or skipped
             elif name == "HIL_SENSOR":
                 if new_only and msg.time_usec == self.last_time and self.last_answer:
                     self.send(self.last_answer)
-                    gps = state = None
+                    gps = None
                     order = []
                     continue
                 self.last_time = msg.time_usec
+                # The frame's ground truth follows its HIL_SENSOR (off the critical path).
+                state = self.recv(max(deadline - time.monotonic(), 0.001))
+                assert state is not None and state.get_type() == "HIL_STATE_QUATERNION"
+                order.append("HIL_STATE_QUATERNION")
                 return Frame(msg.time_usec, msg, state, gps, order)
 
     def connect(self) -> Frame:
@@ -227,9 +231,9 @@ def test_at_rest_on_the_ground_the_sensors_read_gravity_and_home(sim_factory, au
     # WHEN the first frames come
     frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 30)
     first, later = frames[0], frames[1]
-    # THEN frames go GPS?, STATE, SENSOR every 4 ms of simulated time from 0
-    assert first.order == ["HIL_GPS", "HIL_STATE_QUATERNION", "HIL_SENSOR"]
-    assert later.order == ["HIL_STATE_QUATERNION", "HIL_SENSOR"]
+    # THEN frames go GPS?, SENSOR, STATE every 4 ms of simulated time from 0
+    assert first.order == ["HIL_GPS", "HIL_SENSOR", "HIL_STATE_QUATERNION"]
+    assert later.order == ["HIL_SENSOR", "HIL_STATE_QUATERNION"]
     assert [f.time_usec for f in frames[:4]] == [0, 4000, 8000, 12000]
     assert frames[25].gps is not None and frames[25].gps.time_usec == 100_000
     assert all(f.state.time_usec == f.time_usec for f in frames)

@@ -3,13 +3,19 @@
 
 Each outgoing message is packed once (one sequence counter for the vehicle) and the
 same bytes go to every link; a reply goes back only to the link its request came on.
-Undecodable input is dropped and counted.
+Messages are queued and ``flush()`` writes them as few datagrams as possible (up to
+MAX_DATAGRAM_BYTES each), as PX4 does: on one machine every datagram wakes the
+receiver, and in lockstep that costs more than the packing. Undecodable input is
+dropped and counted.
 """
 from __future__ import annotations
 
 from autopilot.links.mavlink import encoder, open_connection
 
-__all__ = ["GcsLinks", "default_gcs_urls"]
+__all__ = ["GcsLinks", "default_gcs_urls", "MAX_DATAGRAM_BYTES"]
+
+#: Below the usual 1500-byte Ethernet MTU, so a real network never fragments them.
+MAX_DATAGRAM_BYTES = 1400
 
 
 def default_gcs_urls(instance: int) -> list[str]:
@@ -25,20 +31,33 @@ class GcsLinks:
         self.mav = encoder(system_id)
         self.links = [open_connection(url, system_id) for url in urls]
         self.malformed = 0
+        self._queue: list[bytes] = []          # for every link
+        self._replies: dict[object, list[bytes]] = {}
 
     def close(self) -> None:
         for link in self.links:
             link.close()
 
     def send(self, msg) -> None:
-        """To every link."""
-        buf = msg.pack(self.mav)
-        for link in self.links:
-            link.write(buf)
+        """To every link (queued until ``flush``)."""
+        self._queue.append(msg.pack(self.mav))
 
     def reply(self, link, msg) -> None:
-        """To the link a request came from."""
-        link.write(msg.pack(self.mav))
+        """To the link a request came from (queued until ``flush``)."""
+        self._replies.setdefault(link, []).append(msg.pack(self.mav))
+
+    def flush(self) -> None:
+        """Write what is queued, packed into as few datagrams as fit."""
+        if self._queue:
+            for chunk in _chunks(self._queue):
+                for link in self.links:
+                    link.write(chunk)
+            self._queue = []
+        if self._replies:
+            for link, packets in self._replies.items():
+                for chunk in _chunks(packets):
+                    link.write(chunk)
+            self._replies = {}
 
     def poll(self):
         """Yield (link, message) for everything that has arrived, draining each link."""
@@ -51,3 +70,15 @@ class GcsLinks:
                     self.malformed += 1
                     continue
                 yield link, msg
+
+
+def _chunks(packets: list[bytes]):
+    """Concatenations of whole packets, each at most MAX_DATAGRAM_BYTES (or one packet)."""
+    chunk = b""
+    for p in packets:
+        if chunk and len(chunk) + len(p) > MAX_DATAGRAM_BYTES:
+            yield chunk
+            chunk = b""
+        chunk += p
+    if chunk:
+        yield chunk

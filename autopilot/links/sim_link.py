@@ -96,12 +96,13 @@ class SimLink:
     def receive(self, timeout_s: float) -> list[SimFrame]:
         """Frames that arrived; waits up to `timeout_s` for the first datagram."""
         frames = []
-        self.sock.settimeout(timeout_s)
+        sock = self.sock
+        sock.settimeout(timeout_s)
         try:
-            data = self.sock.recv(2048)
+            data = sock.recv(2048)
         except (socket.timeout, ConnectionRefusedError):
             return frames
-        self.sock.setblocking(False)
+        sock.setblocking(False)
         while True:
             frame = self._decode(data, time.perf_counter_ns())
             if frame is not None:
