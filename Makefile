@@ -5,6 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= runs/latest
+PAPER_OUT ?= runs/paper
 
 .PHONY: run test bench reproduce clean
 
@@ -14,16 +15,17 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) -m experiments.reproduce_paper --out $(OUT)
+	$(PY) -m gcs_scripts.fly_circle --spawn --out $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) -m bench.bench_core --out runs/bench_core.json
+	$(PY) -m bench.bench_stack --out runs/bench_stack.json --core runs/bench_core.json
 
 reproduce: $(STAMP)
-	$(PY) -m experiments.reproduce_paper --out $(OUT)
+	$(PY) -m experiments.reproduce_paper --out $(PAPER_OUT)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

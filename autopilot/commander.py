@@ -22,9 +22,15 @@ from autopilot.navigator import Navigator
 __all__ = ["Commander", "FORCE_DISARM_MAGIC"]
 
 FORCE_DISARM_MAGIC = 21196   # param2 of ARM_DISARM that overrides the checks (MAVLink spec)
-LANDED_HEIGHT_M = 0.15       # above home, with ...
-LANDED_SPEED_M_S = 0.15      # ... this little speed, for ...
-LANDED_TIME_S = 1.0          # ... this long: on the ground
+# Landed: the reference is on the ground and, low-passed over LANDED_FILTER_S (GPS
+# velocity noise is ~0.1 m/s per axis), the vehicle is within LANDED_HEIGHT_M of home,
+# sinks slower than LANDED_VZ_M_S and drifts slower than LANDED_VXY_M_S, for
+# LANDED_TIME_S (PX4's land detector has the same shape: LNDMC_Z_VEL_MAX, _XY_VEL_MAX).
+LANDED_FILTER_S = 0.5
+LANDED_HEIGHT_M = 0.3
+LANDED_VZ_M_S = 0.2
+LANDED_VXY_M_S = 1.0
+LANDED_TIME_S = 1.0
 AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
 AUTO_DISARM_S = 2.0          # after landing (PX4's COM_DISARM_LAND)
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
@@ -56,6 +62,8 @@ class Commander:
         self.status = deque(maxlen=32)     # (MAV_SEVERITY, text) for STATUSTEXT
         self._estimate: StateEstimate | None = None
         self._still_since: float | None = None
+        self._filtered = None              # low-passed (height, vz, horizontal speed)
+        self._filter_time: float | None = None
         self._landed_at: float | None = None
         self._pending_takeoff_alt: float | None = None
 
@@ -156,7 +164,7 @@ class Commander:
         if mode is None:
             self.say(MAV.MAV_SEVERITY_WARNING,
                      f"Mode change denied: mode {int(main)}/{int(sub or 0)} not supported")
-            return MAV.MAV_RESULT_UNSUPPORTED
+            return MAV.MAV_RESULT_DENIED  # a known command with a mode we do not fly
         return self.set_mode(mode, t_s)
 
     def set_mode(self, mode: FlightMode, t_s: float) -> int:
@@ -198,7 +206,8 @@ class Commander:
         if not estimate.healthy:
             return
         height = estimate.position_m[2] - float(self.nav.home_m[2])
-        speed = math.sqrt(sum(v * v for v in estimate.velocity_m_s))
+        vx, vy, vz = estimate.velocity_m_s
+        height_lp, vz_lp, vxy_lp = self._low_pass(t_s, (height, vz, math.hypot(vx, vy)))
         if self.on_ground:
             if self.armed and self._landed_at is not None \
                     and t_s - self._landed_at >= AUTO_DISARM_S:
@@ -209,8 +218,9 @@ class Commander:
                 self._still_since = None
             return
         ref = self.nav.flat(t_s)
-        descending_to_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3
-        if descending_to_ground and height < LANDED_HEIGHT_M and speed < LANDED_SPEED_M_S:
+        ref_on_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3
+        if (ref_on_ground and height_lp < LANDED_HEIGHT_M and abs(vz_lp) < LANDED_VZ_M_S
+                and vxy_lp < LANDED_VXY_M_S):
             if self._still_since is None:
                 self._still_since = t_s
             elif t_s - self._still_since >= LANDED_TIME_S:
@@ -219,6 +229,17 @@ class Commander:
                 self.say(MAV.MAV_SEVERITY_INFO, "Landed")
         else:
             self._still_since = None
+
+
+    def _low_pass(self, t_s: float, values: tuple) -> tuple:
+        """First-order low-pass with time constant LANDED_FILTER_S."""
+        if self._filtered is None or self._filter_time is None or t_s <= self._filter_time:
+            self._filtered, self._filter_time = values, t_s
+            return values
+        k = min(1.0, (t_s - self._filter_time) / LANDED_FILTER_S)
+        self._filter_time = t_s
+        self._filtered = tuple(f + k * (v - f) for f, v in zip(self._filtered, values))
+        return self._filtered
 
 
 def _value(x) -> float | None:

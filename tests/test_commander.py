@@ -84,7 +84,7 @@ def test_do_set_mode_with_px4_main_and_sub_mode():
     assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [0, 3, 0, 0, 0, 0, 0], 0.0) == \
         M.MAV_RESULT_DENIED
     assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [base, 8, 0, 0, 0, 0, 0], 0.0) == \
-        M.MAV_RESULT_UNSUPPORTED
+        M.MAV_RESULT_DENIED
 
 
 def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
@@ -111,3 +111,29 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
     c.update(t_ground + 3.5, estimate(t_ground + 3.5, z=0.02))
     assert not c.armed and c.mode is FlightMode.AUTO_LOITER
     assert math.isclose(c.nav.home_m[2], 0.0)
+
+
+def test_landing_is_detected_through_gps_velocity_noise():
+    # GIVEN a vehicle that has landed (reference on the ground) but whose estimate carries
+    # 0.1 m/s of velocity noise per axis and 5 cm of height noise, as with a plain GPS
+    import random
+    rng = random.Random(3)
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 7, 0.0)
+    c.update(20.0, estimate(20.0, z=2.5))
+    c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 20.0)
+    t_ground = 20.0 + next(t for t in range(1, 60) if c.nav.flat(20.0 + t).position_m[2] <= 1e-3)
+    # WHEN it sits there, sampled at 250 Hz
+    landed_at = None
+    for k in range(int(5 * 250)):
+        t = t_ground + k / 250
+        noisy = StateEstimate(t, (0.0, 0.0, rng.gauss(0, 0.05)),
+                              tuple(rng.gauss(0, 0.1) for _ in range(3)), (1.0, 0.0, 0.0, 0.0),
+                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
+        c.update(t, noisy)
+        if c.on_ground and landed_at is None:
+            landed_at = t
+    # THEN it is on the ground within ~2 s (filter settling + LANDED_TIME_S), then disarms
+    assert landed_at is not None and landed_at - t_ground < 2.5
+    assert not c.armed

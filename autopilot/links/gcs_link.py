@@ -10,7 +10,7 @@ dropped and counted.
 """
 from __future__ import annotations
 
-from autopilot.links.mavlink import encoder, open_connection
+from autopilot.links.mavlink import encoder, mavlink, mavutil, open_connection
 
 __all__ = ["GcsLinks", "default_gcs_urls", "MAX_DATAGRAM_BYTES"]
 
@@ -70,6 +70,12 @@ class GcsLinks:
                     self.malformed += 1
                     continue
                 yield link, msg
+            if _is_datagram_link(link) and link.mav.buf_len() > 0:
+                # A datagram ended inside a MAVLink frame: junk or a truncated packet.
+                # A frame never spans datagrams, so drop the rest rather than let the
+                # parser eat the next datagrams (the next commands) as its tail.
+                _reset_parser(link.mav)
+                self.malformed += 1
 
 
 def _chunks(packets: list[bytes]):
@@ -82,3 +88,14 @@ def _chunks(packets: list[bytes]):
         chunk += p
     if chunk:
         yield chunk
+
+
+def _is_datagram_link(link) -> bool:
+    return isinstance(link, mavutil.mavudp)
+
+
+def _reset_parser(mav) -> None:
+    """Forget a partial frame (pymavlink has no public call for it)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
