@@ -16,7 +16,6 @@ absolute time means little) and writes them to a JSON file:
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -30,6 +29,7 @@ from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import load_vehicle
+from bench.output import publish
 from experiments.inprocess import fly, paper_state
 from experiments.reproduce_paper import quadpilot_trajectory
 from sitl.dynamics import PlantConstants, hover_state, rk4_step
@@ -98,12 +98,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/bench_core.json"))
     args = parser.parse_args(argv)
     figures = run()
-    for key, value in figures.items():
-        if isinstance(value, float):
-            print(f"{key:30s} {value:10.2f}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(figures, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    publish(figures, args.out)
     return 0
 
 

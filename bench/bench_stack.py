@@ -18,6 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench.output import publish
+
 REPEATS = 3
 
 
@@ -61,11 +63,7 @@ def main(argv=None) -> int:
         ceiling = json.loads(args.core.read_text())["inprocess_real_time_factor"]
         figures["inprocess_real_time_factor"] = ceiling
         figures["lockstep_over_inprocess"] = figures["lockstep_real_time_factor_median"] / ceiling
-    for key, value in figures.items():
-        print(f"{key:36s} {value}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(figures, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    publish(figures, args.out)
     return 0
 
 

@@ -178,7 +178,12 @@ class MissionItem:
             x, y = msg.x / 1e4, msg.y / 1e4
         else:
             x, y = float(msg.x), float(msg.y)
-        return cls(int(msg.seq), frame, int(msg.command), int(msg.current),
+        return cls._with_xy(msg, x, y)
+
+    @classmethod
+    def _with_xy(cls, msg, x, y) -> "MissionItem":
+        """The item a MISSION_ITEM(_INT) message holds, with x, y already converted."""
+        return cls(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current),
                    int(msg.autocontinue), float(msg.param1), float(msg.param2),
                    float(msg.param3), float(msg.param4), x, y, float(msg.z),
                    int(getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)))
@@ -191,10 +196,7 @@ class MissionItem:
             x, y = _deg_to_e7(msg.x), _deg_to_e7(msg.y)
         else:
             x, y = float(msg.x), float(msg.y)
-        return cls(int(msg.seq), frame, int(msg.command), int(msg.current),
-                   int(msg.autocontinue), float(msg.param1), float(msg.param2),
-                   float(msg.param3), float(msg.param4), x, y, float(msg.z),
-                   int(getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)))
+        return cls._with_xy(msg, x, y)
 
     @classmethod
     def from_message(cls, msg) -> "MissionItem":
