@@ -4,11 +4,18 @@
     python -m gcs_scripts.fly_circle [--connect URL | --spawn] [--laps N] [--sensors NAME]
                                      [--seed N] [--out DIR] [--mission FILE] [--timeout S]
                                      [--truth FILE] [--config DIR] [--instance N]
+                                     [--hold-disarmed-after T | --no-hold]
 
 With --spawn (the default) the script starts the simulator and the autopilot itself
-(``python -m sitl --sensors S --seed N --truth OUT/truth.csv`` and ``python -m
-autopilot``, their output in OUT/sitl.log and OUT/autopilot.log) and always stops them
-again. It listens where the autopilot sends (udpin:127.0.0.1:14540) and records every
+(``python -m sitl --sensors S --seed N --truth OUT/truth.csv --hold-disarmed-after 3``
+and ``python -m autopilot``, their output in OUT/sitl.log and OUT/autopilot.log) and
+always stops them again. The simulator's clock stands still from 3 s simulated on
+while the vehicle is disarmed (``--hold-disarmed-after T`` changes T, ``--no-hold``
+runs the clock freely): the script sets the flight up while it stands, so that its
+commands take effect on that frame and not on whatever frame the wall clock gives them,
+and the clock stops again on the frame the vehicle disarms on after landing. So the same flight
+with the same seed gives the same truth.csv, byte for byte; report.json says whether
+the flight was held so (``deterministic``). It listens where the autopilot sends (udpin:127.0.0.1:14540) and records every
 message it receives to OUT/flight.tlog. It first checks that the simulator's and the
 script's UDP ports are free: two flights on one machine would otherwise talk to each
 other's autopilot; run the second with --instance N (ports 4560+N and 14540+N, system
@@ -22,11 +29,18 @@ Then:
    the paper's climb, 0.001 m/s * 20 s = 0.02 m per lap (the autopilot's climb rate on
    the circle comes from that altitude), and upload rows 1.. (row 0 is home);
 3. arm (retried while TEMPORARILY_REJECTED or DENIED: the estimator may be starting),
-   start the mission (MISSION_START, else DO_SET_MODE AUTO/MISSION);
+   start the mission (MISSION_START, else DO_SET_MODE AUTO/MISSION). When held: first
+   wait until the simulated clock stands at T, upload there, start the mission while
+   still disarmed (the autopilot takes AUTO.MISSION and enters it on arming, as PX4
+   does) and arm last, since arming releases the clock; an arm refused for 3 s (wall)
+   while SYS_STATUS says the estimate is unhealthy fails (the hold began too early:
+   nothing changes while held);
 4. print one line per mission item change and a periodic line (sim time, height, lap);
 5. wait until the vehicle has landed (EXTENDED_SYS_STATE ON_GROUND) and disarmed;
-6. stop the children and write OUT/report.json (see `gcs_scripts.report`),
-   OUT/tracking.png, and print the report as a table.
+6. stop the children and write OUT/report.json (see `gcs_scripts.report`; plus
+   ``deterministic``: whether the arming landed on the held frame, checked in the truth
+   file, and ``hold_disarmed_after_s``), OUT/tracking.png, and print the report as a
+   table.
 
 Exit code 0 when the flight completed; otherwise 1 (130 on Ctrl-C) and one line on
 stderr saying what failed.
@@ -51,6 +65,7 @@ from gcs_scripts.spawn import ChildExited, Children, raise_on_termination, udp_p
 from gcs_scripts.upload_mission import (DEFAULT_CONNECT, HEARTBEAT_TIMEOUT_S, GcsLink,  # noqa: E402
                                         LinkError, MissionUploadError, load_mission, mavlink,
                                         result_name, rows_to_upload, upload_mission)
+from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
 __all__ = ["CLIMB_PER_LAP_M", "PreparedMission", "prepare_circle_mission", "circle_spec",
            "FlightRecorder", "child_commands", "parse_args", "main"]
@@ -61,6 +76,16 @@ DEFAULT_MISSION = CONFIG_DIR / "missions" / "circle.waypoints"
 #: The paper's climb, P_z = 0.001 t, over one 20 s lap [m].
 CLIMB_PER_LAP_M = 0.001 * 20.0
 ARM_RETRY_S = 15.0        # keep retrying a temporarily refused arm this long (wall)
+#: --spawn: the simulator holds its clock from this simulated time on while disarmed
+#: (python -m sitl --hold-disarmed-after). The estimator is healthy at ~1 s (first GPS
+#: fix at 0 s, then its start-up checks); arming is refused until then, and while the
+#: clock is held the estimator cannot get there, so the hold must begin after it. 3 s
+#: leaves 2 s for a noisier profile or a slower estimator configuration, and costs
+#: ~0.3 s of wall time in lockstep.
+HOLD_DISARMED_AFTER_S = 3.0
+HELD_UNHEALTHY_S = 3.0    # held: an arm refused this long (wall) while unhealthy fails
+HOLD_QUIET_S = 0.3        # no new simulated time for this long (wall) near T: held
+HOLD_WAIT_S = 60.0        # wall time allowed for the simulated clock to reach T
 PROGRESS_PERIOD_S = 2.0   # wall seconds between progress lines
 SENSORS = ("perfect", "rtk", "gps")
 SIM_PORT, SCRIPT_PORT = 4560, 14540   # + instance (PX4 SITL's scheme)
@@ -112,6 +137,12 @@ def circle_spec(item, seq: int, origin: tuple[float, float, float]) -> rpt.Circl
 
 
 # ------------------------------------------------------------------- the recorder
+#: SYS_STATUS sensor bits that make a healthy estimate (as the autopilot reports them)
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -133,7 +164,9 @@ class FlightRecorder:
         self.named: dict[str, float] = {}
         self.estimator: str | None = None
         self.last_statustext = ""
+        self.healthy: bool | None = None   # the last SYS_STATUS: sensors/estimate healthy
         self.boot_ms: int | None = None
+        self.boot_wall_s = math.nan        # wall time boot_ms last grew [s, monotonic]
         self.sim_start_s = self.wall_start_s = math.nan
         self.sim_end_s = self.wall_end_s = math.nan
         self.armed = False
@@ -164,7 +197,8 @@ class FlightRecorder:
         if boot is not None and kind != "SYSTEM_TIME":
             if self.boot_ms is None:
                 self.sim_start_s, self.wall_start_s = boot / 1000.0, time.monotonic()
-            self.boot_ms = boot if self.boot_ms is None else max(self.boot_ms, boot)
+            if self.boot_ms is None or boot > self.boot_ms:
+                self.boot_ms, self.boot_wall_s = boot, time.monotonic()
         handler = getattr(self, "_on_" + kind, None)
         if handler is not None:
             handler(msg)
@@ -197,6 +231,10 @@ class FlightRecorder:
     def _on_NAMED_VALUE_FLOAT(self, m) -> None:
         name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
         self.named[name] = float(m.value)
+
+    def _on_SYS_STATUS(self, m) -> None:
+        used = m.onboard_control_sensors_present & m.onboard_control_sensors_enabled & _SENSORS
+        self.healthy = bool(used) and m.onboard_control_sensors_health & used == used
 
     def _on_STATUSTEXT(self, m) -> None:
         text = m.text.rstrip("\x00") if isinstance(m.text, str) else m.text.decode(errors="replace")
@@ -280,18 +318,84 @@ class FlightRecorder:
 
 
 # ----------------------------------------------------------------------- the flight
-def arm(link: GcsLink, recorder: FlightRecorder, retry_s: float = ARM_RETRY_S) -> None:
-    """Arm; retry while the autopilot answers TEMPORARILY_REJECTED or DENIED."""
+def arm(link: GcsLink, recorder: FlightRecorder, retry_s: float = ARM_RETRY_S,
+        hold_s: float | None = None) -> None:
+    """Arm; retry while the autopilot answers TEMPORARILY_REJECTED or DENIED.
+
+    With `hold_s` (the simulator's clock is held at that time while disarmed) a refusal
+    cannot go away by waiting if the estimate is unhealthy, since the estimator does not
+    run while the clock stands: TEMPORARILY_REJECTED for HELD_UNHEALTHY_S (wall) while
+    the last SYS_STATUS says unhealthy raises LinkError naming --hold-disarmed-after.
+    """
     deadline = time.monotonic() + retry_s
+    refused_since = None
     while True:
         result = link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
         if result == mavlink.MAV_RESULT_ACCEPTED:
             return
+        now = time.monotonic()
+        if hold_s is not None and result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+            refused_since = now if refused_since is None else refused_since
+            if recorder.healthy is not True and now - refused_since >= HELD_UNHEALTHY_S:
+                why = f" ({recorder.last_statustext})" if recorder.last_statustext else ""
+                raise LinkError(
+                    f"arming refused for {now - refused_since:.1f} s (wall){why} while the "
+                    f"simulated clock is held at {hold_s:g} s and SYS_STATUS says the estimate "
+                    f"is not healthy: the hold began before the estimator was ready, and "
+                    f"it cannot get ready while the clock stands. Use a later "
+                    f"--hold-disarmed-after (now {hold_s:g} s), or --no-hold")
         retry = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED)
         if result not in retry or time.monotonic() > deadline:
             why = f" ({recorder.last_statustext})" if recorder.last_statustext else ""
             raise LinkError(f"arming refused: {result_name('MAV_RESULT', result)}{why}")
         link.wait_for((), 0.5)
+
+
+def wait_for_hold(link: GcsLink, recorder: FlightRecorder, hold_s: float,
+                  timeout_s: float = HOLD_WAIT_S) -> None:
+    """Until the simulator's clock stands at `hold_s` (``--hold-disarmed-after``).
+
+    The disarmed vehicle's clock stops at the first frame at or after `hold_s`, so a
+    message stamped there (time_boot_ms) means it stands; and since the streams are not
+    all due on that frame, so does no newer simulated time for HOLD_QUIET_S (wall) once
+    within 0.1 s of it (in lockstep the clock runs ~10x the wall clock: 25 Hz streams
+    would come every few ms). The truth file tells afterwards whether the arming did
+    land on the held frame (`held_flight`).
+    """
+    hold_ms = hold_frame_usec(hold_s) // 1000
+    deadline = time.monotonic() + timeout_s
+    while True:
+        link.recv(0.05)
+        boot = recorder.boot_ms
+        if boot is not None and (boot >= hold_ms or (
+                boot >= hold_ms - 100 and time.monotonic() - recorder.boot_wall_s >= HOLD_QUIET_S)):
+            return
+        if time.monotonic() > deadline:
+            at = "no simulated time yet" if boot is None else f"at {boot / 1000:g} s"
+            raise LinkError(f"the simulated clock did not stop at {hold_s:g} s within "
+                            f"{timeout_s:g} s (wall; {at}): is the simulator running with "
+                            f"--hold-disarmed-after {hold_s:g}?")
+
+
+def held_flight(truth: dict | None, hold_s: float | None) -> tuple[bool, str | None]:
+    """Whether the flight in `truth` (`rpt.read_truth_csv`) was held as `hold_s` asks:
+    armed first in the row after the held frame (the end needs no check: the simulator
+    holds the disarm frame, whose row is written before anyone hears of the disarm).
+    Returns (deterministic, a note when it was not)."""
+    if hold_s is None:
+        return False, None
+    if truth is None or not len(truth.get("armed", ())):
+        return False, "not known whether the flight was held: no truth file"
+    armed = truth["armed"]
+    expected = (hold_frame_usec(hold_s) + FRAME_US) / 1e6
+    rows = [i for i, a in enumerate(armed) if a == 1.0]
+    if not rows:
+        return False, "the flight was not held: it never armed"
+    first = float(truth["time_s"][rows[0]])
+    if abs(first - expected) > 1e-9:
+        return False, (f"the flight was not held: it armed at {first:.3f} s, not on the held "
+                       f"frame ({expected:.3f} s); the same seed may give another truth.csv")
+    return True, None
 
 
 def start_mission(link: GcsLink) -> None:
@@ -324,8 +428,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     common = ["--config", str(args.config)] if args.config is not None else []
     if args.instance:
         common += ["--instance", str(args.instance)]
+    hold = [] if args.hold is None else ["--hold-disarmed-after", f"{args.hold:g}"]
     return [("sitl", [sys.executable, "-m", "sitl", *common, "--sensors", args.sensors,
-                      "--seed", str(args.seed), "--truth", str(args.out / "truth.csv")]),
+                      "--seed", str(args.seed), "--truth", str(args.out / "truth.csv"), *hold]),
             ("autopilot", [sys.executable, "-m", "autopilot", *common])]
 
 
@@ -376,12 +481,28 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--config", type=Path,
                    help="config folder given to both children and read for the report "
                         "(default: the project's config/)")
+    hold = p.add_mutually_exclusive_group()
+    hold.add_argument("--hold-disarmed-after", type=float, metavar="T", dest="hold",
+                      help=f"--spawn: the simulator holds its clock from simulated time T on "
+                           f"while the vehicle is disarmed, and the flight is set up while it "
+                           f"stands, so the same seed gives the same truth.csv (default "
+                           f"{HOLD_DISARMED_AFTER_S:g}). --connect: the running simulator "
+                           f"was started with this option; wait for its hold (default: none)")
+    hold.add_argument("--no-hold", action="store_true",
+                      help="--spawn: let the simulated clock run freely (commands then take "
+                           "effect on whatever frame is current: not reproducible)")
     args = p.parse_args(argv)
     if args.laps < 1:
         p.error("--laps must be at least 1")
     if args.instance < 0:
         p.error("--instance must be 0 or more")
     args.spawn = args.connect is None
+    if args.hold is not None and not (math.isfinite(args.hold) and args.hold >= 0):
+        p.error("--hold-disarmed-after must be a finite number >= 0")
+    if args.no_hold:
+        args.hold = None
+    elif args.hold is None and args.spawn:
+        args.hold = HOLD_DISARMED_AFTER_S
     if args.out is None:
         args.out = Path("runs") / datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     return args
@@ -432,11 +553,21 @@ def main(argv: Sequence[str] | None = None,
         hb = link.wait_heartbeat(HEARTBEAT_TIMEOUT_S,
                                  system_id=args.instance + 1 if args.spawn else None)
         print(f"connected to system {hb.get_srcSystem()} (PX4 quadrotor)", flush=True)
+        if args.hold is not None:
+            wait_for_hold(link, recorder, args.hold)
+            print(f"simulated clock held at {recorder.sim_s:g} s: setting the flight up",
+                  flush=True)
         result = upload_mission(link, mission.items)
         print(f"mission uploaded: {len(mission.items)} items, {result}; circle = item "
               f"{mission.loiter_seq}, {args.laps} laps", flush=True)
-        arm(link, recorder)
-        start_mission(link)
+        if args.hold is not None:
+            # Arming releases the held clock, so the mode goes first (set while disarmed,
+            # entered on arming): both then take effect on the held frame.
+            start_mission(link)
+            arm(link, recorder, hold_s=args.hold)
+        else:
+            arm(link, recorder)
+            start_mission(link)
         failure = wait_for_landing(link, recorder, args.timeout)
     except (LinkError, ChildExited) as e:
         print(e, file=sys.stderr)
@@ -475,6 +606,14 @@ def main(argv: Sequence[str] | None = None,
         sensors=args.sensors if args.spawn else None, laps=args.laps,
         controller_toml=configs.get("controller"), config=configs, mission=str(args.mission),
         notes=mission.notes + notes + config_notes + ([failure] if failure else []))
+    deterministic, held_note = held_flight(truth, args.hold)
+    report["deterministic"] = deterministic
+    report["hold_disarmed_after_s"] = args.hold
+    if held_note:
+        report["notes"].append(held_note)
+    elif args.hold is None:
+        report["notes"].append("the simulated clock was not held (--no-hold or --connect): "
+                               "the commands took effect on wall-clock-dependent frames")
     report = rpt.strict_json(report)
     (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     if len(analysis.time_s):

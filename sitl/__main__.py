@@ -1,9 +1,11 @@
 # __main__.py - command line of the simulator: python -m sitl
 """``python -m sitl [--config DIR] [--speed X|--lockstep] [--sensors perfect|rtk|gps]
-[--seed N] [--instance N] [--truth FILE]``
+[--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T]``
 
 Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
-sensor frames (docs/mavlink_interface.md, "Simulator link"). Logs go to stderr.
+sensor frames (docs/mavlink_interface.md, "Simulator link"). With
+``--hold-disarmed-after T`` (lockstep only) the clock stands still from simulated time
+T on while the autopilot is disarmed (see `sitl.server`). Logs go to stderr.
 Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when
 the port is taken or the truth file cannot be created, 2 for a bad command line or config file.
 """
@@ -28,6 +30,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return value
 
 
@@ -74,14 +86,25 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                         help="instance N: port 4560+N, system id N+1 (default: 0)")
     parser.add_argument("--truth", type=Path, metavar="FILE",
                         help="write the true state to this CSV, one row per sensor frame")
+    parser.add_argument("--hold-disarmed-after", type=_non_negative, metavar="T",
+                        help="lockstep only: from simulated time T [s] on, advance the clock "
+                             "only while the autopilot's answers carry the armed bit; while "
+                             "held, resend the current frame every 20 ms. Ground-station "
+                             "commands sent meanwhile (arm, mission start) then take effect "
+                             "on the held frame, and the clock stops again on the frame the "
+                             "autopilot disarms on, so a flight with the same seed gives the "
+                             "same truth file, byte for byte (default: off)")
     # Undocumented, for tests: a port instead of 4560 + N (parallel test runs each take a
     # free one), and the wall seconds of autopilot silence before the idle exit.
     parser.add_argument("--port", type=_port, help=argparse.SUPPRESS)
     parser.add_argument("--idle-exit", type=_positive, help=argparse.SUPPRESS)
     a = parser.parse_args(argv)
+    if a.hold_disarmed_after is not None and a.speed is not None:
+        parser.error("--hold-disarmed-after needs lockstep: with --speed the clock follows "
+                     "the wall clock and cannot be held")
     return ServerOptions(config_dir=a.config, speed=a.speed, sensors=a.sensors, seed=a.seed,
                          instance=a.instance, truth=a.truth, idle_exit_s=a.idle_exit,
-                         port_override=a.port)
+                         port_override=a.port, hold_disarmed_after_s=a.hold_disarmed_after)
 
 
 def main(argv: list[str] | None = None) -> int:

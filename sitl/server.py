@@ -11,6 +11,22 @@ Two parts:
 - `serve` (the socket): the lockstep loop or the real-time loop, each one readable
   loop, exactly as docs/mavlink_interface.md pins them.
 
+Holding the clock while disarmed (lockstep, ``--hold-disarmed-after T``, simulated
+seconds; off by default): from the first frame with ``time_usec >= T`` on, the clock
+advances only on answers that carry the armed bit (HIL_ACTUATOR_CONTROLS.mode & 128).
+A disarmed answer is not applied: the clock stands on that frame, which is resent
+every 20 ms (counted as "held", not as resends) and answered by the autopilot with its
+last command and its current armed flag. The first answer with the armed bit is
+applied and the clock steps on. When the autopilot disarms again, its disarmed answer
+holds the clock on the frame it disarmed on. So every ground-station command sent
+while held takes effect on the held frame whatever the wall clock does, and truth.csv
+ends with the disarm frame (its row was written before the autopilot answered it, so
+the file is complete by the time anyone hears of the disarm, and its ``armed`` is still
+1: the disarming answer is never applied): the same flight with the same seed gives
+the same file, byte for byte, however late the simulator is stopped. One log line
+each when the hold starts, when an armed answer releases it and when a disarm holds
+it again.
+
 Frame k (from 0) is sampled at ``time_usec = 4000 k`` from the state at that time; its
 answer drives the plant from t_k to t_k+1. Speed: the encoder is one pymavlink
 ``MAVLink`` object used with ``msg.pack(mav)`` (never mavutil), datagrams go out with a
@@ -45,7 +61,8 @@ from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
 from sitl.truth import TruthWriter
 
 __all__ = ["ServerOptions", "Stats", "Simulation", "serve", "rotor_command", "BASE_PORT",
-           "MAX_INSTANCE", "FRAME_US", "RESEND_TIMEOUT_S", "MOTOR_CUT_S", "IDLE_EXIT_S"]
+           "MAX_INSTANCE", "FRAME_US", "RESEND_TIMEOUT_S", "MOTOR_CUT_S", "IDLE_EXIT_S",
+           "hold_frame_usec"]
 
 log = logging.getLogger("sitl")
 
@@ -65,6 +82,16 @@ HEARTBEAT = mavlink.MAVLink_heartbeat_message
 ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
 STANDARD_GRAVITY = 9.80665       # for milli-g [m/s^2]
 _RECV_BYTES = 2048
+
+
+_NEVER_US = 1 << 62              # hold time of "no hold": later than any frame
+
+
+def hold_frame_usec(t_s: float) -> int:
+    """time_usec of the frame ``--hold-disarmed-after t_s`` first holds on: the first
+    frame at or after `t_s` (3.0 -> 3_000_000, 3.001 -> 3_004_000)."""
+    us = round(t_s * 1e6)
+    return -(-us // FRAME_US) * FRAME_US
 
 
 def _clamp_int(v: float, lo: int, hi: int) -> int:
@@ -260,6 +287,9 @@ class ServerOptions:
         mode's default (`IDLE_EXIT_S`).
     port_override : int or None
         Bind this port instead of 4560 + N (undocumented ``--port``, for tests).
+    hold_disarmed_after_s : float or None
+        Lockstep: from this simulated time on, hold the clock while the autopilot's
+        answers are disarmed (see the module docstring) [s]; None = never.
     """
 
     config_dir: Path = CONFIG_DIR
@@ -270,6 +300,12 @@ class ServerOptions:
     truth: Path | None = None
     idle_exit_s: float | None = None
     port_override: int | None = None
+    hold_disarmed_after_s: float | None = None
+
+    def __post_init__(self):
+        if self.hold_disarmed_after_s is not None and self.speed is not None:
+            raise ValueError("holding the clock while disarmed needs lockstep: in real time "
+                             "the clock follows the wall clock")
 
     @property
     def port(self) -> int:
@@ -288,6 +324,8 @@ class Stats:
 
     frames: int = 0                 # frames sent (resends not counted)
     resends: int = 0                # lockstep: frames resent after RESEND_TIMEOUT_S
+    held: int = 0                   # lockstep: frames resent while the clock was held
+    held_s: float = 0.0             # lockstep: wall time held before a release [s]
     stale: int = 0                  # lockstep: answers dropped, time_usec not the current frame's
     nan_commands: int = 0           # commands with a NaN in controls[0..3] (taken as 0)
     bad_datagrams: int = 0          # datagrams that were not a valid MAVLink message
@@ -302,20 +340,28 @@ class Stats:
         """One line: frames, times, real-time factor, counters, microseconds per frame.
 
         The wall time runs from the clock start to the last frame (not to the exit, which
-        may come after an idle wait).
+        may come after an idle wait or a final hold); holds released by an armed answer
+        are in it, and said so.
         """
         wall = max(self.wall_end - self.wall_start, 0.0)
         n = max(self.frames, 1)
+        held = f", {self.held_s:.2f} s of it held" if self.held_s > 0 else ""
         return (f"{self.frames} frames, {sim_time_s:.3f} s simulated in {wall:.2f} s wall "
-                f"({sim_time_s / wall if wall > 0 else 0.0:.1f}x); resends {self.resends}, "
+                f"({sim_time_s / wall if wall > 0 else 0.0:.1f}x{held}); resends "
+                f"{self.resends}, held {self.held}, "
                 f"stale answers dropped {self.stale}, NaN commands {self.nan_commands}, "
                 f"bad datagrams {self.bad_datagrams}, motor cuts {self.motor_cuts}; "
                 f"sim {1e6 * (self.cpu_end - self.cpu_start) / n:.1f} us CPU/frame, "
                 f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits")
 
 
-class _Shutdown(Exception):
-    """Raised by the SIGTERM/SIGINT handler to unwind the loop."""
+class _Shutdown(BaseException):
+    """Raised by the SIGTERM/SIGINT handler to unwind the loop.
+
+    A BaseException, like KeyboardInterrupt: the handler may run inside any call, and an
+    ``except Exception`` there (logging's emit, the receive's decode) must not swallow
+    it (it did: the simulator then ran on until SIGKILL, its truth file unflushed).
+    """
 
 
 def _on_signal(signum, _frame):
@@ -411,6 +457,9 @@ def serve(options: ServerOptions) -> int:
         return 1
     idle_s = options.idle_exit_s if options.idle_exit_s is not None else IDLE_EXIT_S[options.mode]
     mode = "lockstep" if options.speed is None else f"real time x{options.speed:g}"
+    hold = options.hold_disarmed_after_s
+    if hold is not None:
+        mode += f", hold while disarmed from {hold:g} s"
     log.info("udp 127.0.0.1:%d, %s, sensors %s, seed %d%s; waiting for the autopilot's "
              "HEARTBEAT", options.port, mode, options.sensors, options.seed,
              f", truth {options.truth}" if truth else "")
@@ -423,7 +472,8 @@ def serve(options: ServerOptions) -> int:
         stats.wall_start = time.monotonic()
         stats.cpu_start = time.process_time()
         if options.speed is None:
-            reason = _lockstep(sim, link, truth, stats, idle_s)
+            reason = _lockstep(sim, link, truth, stats, idle_s,
+                               _NEVER_US if hold is None else hold_frame_usec(hold))
         else:
             reason = _realtime(sim, link, truth, stats, idle_s, options.speed)
     except _Shutdown as e:
@@ -444,13 +494,19 @@ def serve(options: ServerOptions) -> int:
 
 
 def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: Stats,
-              idle_s: float) -> str:
-    """Lockstep: send a frame, step only on its answer, resend it after 20 ms of silence."""
+              idle_s: float, hold_us: int = _NEVER_US) -> str:
+    """Lockstep: send a frame, step only on its answer, resend it after 20 ms of silence.
+
+    From frame `hold_us` on, a disarmed answer holds the clock instead (the frame is
+    resent every 20 ms, counted as held) until an armed one comes.
+    """
     perf = time.perf_counter
     receive, sock = link.receive, link.sock
     resend_after = RESEND_TIMEOUT_S
     sock.settimeout(resend_after)
     mark = perf()  # when the last datagram came in (the answer that led to this frame)
+    held_since = None  # wall time the clock was held on the current frame, else None
+    was_armed = False  # whether an armed answer was ever applied (for the log lines)
     while True:
         t_us = sim.time_usec
         datagrams = sim.datagrams()
@@ -475,7 +531,10 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
                              "simulator outlives its autopilot", idle_s)
                     return "autopilot silent"
                 link.send(datagrams)
-                stats.resends += 1
+                if held_since is None:
+                    stats.resends += 1
+                else:
+                    stats.held += 1
                 deadline = now + resend_after
                 if shortened:
                     sock.settimeout(resend_after)
@@ -485,20 +544,42 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
             mark = perf()
             if type(msg) is ACTUATORS:
                 if msg.time_usec == t_us:
-                    break
-                stats.stale += 1
-            # Not the answer (rare): keep this frame's resend deadline.
+                    # One compare when no hold is asked for (hold_us is then _NEVER_US).
+                    if t_us < hold_us or msg.mode & ARMED_FLAG:
+                        break
+                    if held_since is None:  # a disarmed answer from T on: hold
+                        held_since = time.monotonic()
+                        if was_armed:
+                            log.info("disarmed: clock held at t=%.3f s (the flight's truth "
+                                     "ends here)", t_us / 1e6)
+                        else:
+                            log.info("clock held at t=%.3f s until an answer is armed "
+                                     "(--hold-disarmed-after)", t_us / 1e6)
+                else:
+                    stats.stale += 1
+            # Not an answer that steps (rare, but every answer while held): keep this
+            # frame's resend deadline.
             now = time.monotonic()
             if now >= deadline:
                 link.send(datagrams)
-                stats.resends += 1
+                if held_since is None:
+                    stats.resends += 1
+                else:
+                    stats.held += 1
                 deadline = now + resend_after
             sock.settimeout(deadline - now)
             shortened = True
         if shortened:
             sock.settimeout(resend_after)
+        if held_since is not None:
+            now = time.monotonic()
+            stats.held_s += now - held_since
+            log.info("armed: clock released at t=%.3f s after %.2f s (wall) held",
+                     t_us / 1e6, now - held_since)
+            held_since = None
         if sim.command(msg.controls, msg.mode):
             stats.nan_commands += 1
+        was_armed = was_armed or sim.armed
         sim.advance()
 
 

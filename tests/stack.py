@@ -17,6 +17,10 @@ Usage::
     with Stack(tmp_path) as stack:          # sitl + autopilot running, heartbeat seen
         gcs = stack.gcs
         assert gcs.command(MAV_CMD_..., [..]) == [MAV_RESULT_ACCEPTED]
+
+``ClockGate`` (``Stack(..., sim_via=ClockGate())``) relays the simulator link and can
+stop the simulated clock, so that ground-station commands land on a chosen frame (a
+deterministic flight); see test_e2e_flight.py.
 """
 from __future__ import annotations
 
@@ -121,6 +125,7 @@ class GcsClient:
         self.bad_data = 0
         self.target = (1, 1)
         self.idle_hooks: list[Callable[[], None]] = []
+        self.last_command_s = -math.inf   # wall time the last command was sent
 
     @property
     def mav(self):
@@ -162,6 +167,16 @@ class GcsClient:
             raise AssertionError(f"no {'/'.join(sorted(types))} within {timeout_s:g} s")
         return None
 
+    def seen_or_wait(self, types: str | Iterable[str], since: float, timeout_s: float = 5.0,
+                     condition: Callable | None = None):
+        """The first message of `types` (meeting `condition`) received at or after wall
+        time `since`, already received or still to come within `timeout_s`."""
+        types = {types} if isinstance(types, str) else set(types)
+        for t, m in self.received:
+            if t >= since and m.get_type() in types and (condition is None or condition(m)):
+                return m
+        return self.wait(types, timeout_s, condition)
+
     def collect(self, duration_s: float, types: str | Iterable[str] | None = None) -> list:
         """Every message (of `types`) received during the next `duration_s` (wall)."""
         types = None if types is None else ({types} if isinstance(types, str) else set(types))
@@ -184,15 +199,17 @@ class GcsClient:
     def send_command_long(self, command: int, params: Sequence[float] = (),
                           confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
+        self.last_command_s = time.monotonic()
         self.mav.command_long_send(*self.target, command, confirmation, *p)
 
     def send_command_int(self, command: int, params: Sequence[float] = (),
                          frame: int = mavlink.MAV_FRAME_GLOBAL_INT, x: int = 0, y: int = 0,
                          z: float = 0.0) -> None:
         p = list(params) + [0.0] * (4 - len(params))
+        self.last_command_s = time.monotonic()
         self.mav.command_int_send(*self.target, frame, command, 0, 0, *p, x, y, z)
 
-    def acks_for(self, command: int, settle_s: float = 0.4, timeout_s: float = 3.0) -> list[int]:
+    def acks_for(self, command: int, settle_s: float = 0.2, timeout_s: float = 3.0) -> list[int]:
         """Every COMMAND_ACK result for `command`: wait for the first, then `settle_s`
         more to catch duplicates. (Send the command once before calling this.)"""
         first = self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == command)
@@ -202,7 +219,7 @@ class GcsClient:
         return [int(m.result) for m in [first, *more]]
 
     def command(self, command: int, params: Sequence[float] = (), *, as_int: bool = False,
-                settle_s: float = 0.4, **int_fields) -> list[int]:
+                settle_s: float = 0.2, **int_fields) -> list[int]:
         """Send one COMMAND_LONG (or COMMAND_INT) once; every COMMAND_ACK result it got."""
         if as_int:
             self.send_command_int(command, params, **int_fields)
@@ -263,10 +280,6 @@ class GcsClient:
         return items
 
     # -- telemetry --------------------------------------------------------------------
-    def latest(self, kind: str, timeout_s: float = 3.0, condition: Callable | None = None):
-        """The next `kind` message received from now on."""
-        return self.wait(kind, timeout_s, condition)
-
     def messages(self, kind: str, since: float = -math.inf) -> list:
         return [m for t, m in self.received if m.get_type() == kind and t >= since]
 
@@ -346,9 +359,10 @@ class ClockGate:
         wait_until(lambda: self.holding, timeout_s, "the simulated clock to reach the hold",
                    poll=poll)
 
-    def release(self) -> None:
+    def release(self, hold_next_at: float | None = None) -> None:
+        """Let the held frame through; with `hold_next_at` [s], hold again from then on."""
         with self._lock:
-            self._hold_usec = None
+            self._hold_usec = None if hold_next_at is None else round(hold_next_at * 1e6)
             held, self._held, self._held_keys = self._held, [], set()
             for datagram in held:
                 self._ap.sendto(datagram, self._ap_addr)
@@ -482,12 +496,6 @@ class Stack:
             assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED, result
             assert time.monotonic() < deadline, "arming refused for too long"
             self.gcs.collect(0.2)
-
-    def sim_time_s(self, timeout_s: float = 3.0) -> float:
-        return self.gcs.wait("ATTITUDE", timeout_s).time_boot_ms / 1000.0
-
-    def wait_sim_time(self, t_s: float, timeout_s: float = 60.0) -> None:
-        self.gcs.wait("ATTITUDE", timeout_s, lambda m: m.time_boot_ms >= t_s * 1000.0)
 
 
 def read_truth(path: Path) -> tuple[list[str], list[list[float]]]:

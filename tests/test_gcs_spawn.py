@@ -199,7 +199,7 @@ def test_spawned_children_get_the_documented_command_lines(tmp_path):
     (sitl_name, sitl), (ap_name, ap) = fly_circle.child_commands(args)
     assert (sitl_name, ap_name) == ("sitl", "autopilot")
     assert sitl == [sys.executable, "-m", "sitl", "--sensors", "rtk", "--seed", "4",
-                    "--truth", str(tmp_path / "truth.csv")]
+                    "--truth", str(tmp_path / "truth.csv"), "--hold-disarmed-after", "3"]
     assert ap == [sys.executable, "-m", "autopilot"]
 
 

@@ -593,3 +593,133 @@ def test_start_line_names_port_mode_sensors_and_seed(sim_factory):
     first = sim.log.splitlines()[0]
     assert f"udp 127.0.0.1:{sim.port}" in first
     assert "real time x2" in first and "sensors rtk" in first and "seed 12" in first
+
+
+# ---------------------------------------------------------------- --hold-disarmed-after
+
+HOLD_S = 0.1          # the option's T: frame 25 (a GPS frame) is the first held one
+HOLD_US = 100_000
+
+
+def _while_held(ap, seconds):
+    """Listen for `seconds` (wall) as the real autopilot does while the clock is held:
+    answer every repeat of the current frame with the last command and armed flag.
+    Returns the time_usec of every HIL_SENSOR seen."""
+    seen = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        msg = ap.recv(0.05)
+        if msg is not None and msg.get_type() == "HIL_SENSOR":
+            seen.append(msg.time_usec)
+            ap.send(ap.last_answer)
+    return seen
+
+
+def _drain_sensor_frames(ap) -> list[int]:
+    """time_usec of every HIL_SENSOR still in the socket (the simulator has exited)."""
+    out = []
+    while (msg := ap.recv(0.05)) is not None:
+        if msg.get_type() == "HIL_SENSOR":
+            out.append(msg.time_usec)
+    return out
+
+
+class _CountingAutopilot(FakeAutopilot):
+    """A FakeAutopilot that counts every repeated HIL_SENSOR it is sent."""
+
+    repeats = 0
+
+    def recv(self, timeout):
+        msg = super().recv(timeout)
+        if msg is not None and msg.get_type() == "HIL_SENSOR" and msg.time_usec == self.last_time:
+            self.repeats += 1
+        return msg
+
+
+def test_hold_disarmed_after_stops_the_clock_until_armed_and_again_after_disarm(
+        sim_factory, tmp_path):
+    # GIVEN a lockstep simulator told to hold the clock while disarmed from 0.1 s on
+    sim = sim_factory("--hold-disarmed-after", str(HOLD_S))
+    ap = _CountingAutopilot(sim.port)
+    try:
+        # WHEN the autopilot answers every frame disarmed up to 0.1 s
+        frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 25)
+        assert [f.time_usec for f in frames[-2:]] == [HOLD_US - 4000, HOLD_US]
+        ap.answer(HOLD_US, [0.0] * 4, armed=False)
+        # THEN the clock stands on the 0.1 s frame: for 0.4 s (wall) only it comes again,
+        # every ~20 ms, answered (disarmed) each time
+        first_hold = _while_held(ap, 0.4)
+        assert set(first_hold) == {HOLD_US}
+        assert 10 <= len(first_hold) <= 24, first_hold
+        sim.wait_for_log("clock held at t=0.100 s")
+        # AND WHEN the answer to the held frame carries the armed bit, the clock steps on
+        ap.answer(HOLD_US, [0.5] * 4, armed=True)
+        armed = ap.fly(ap.frame(), _hold([0.5] * 4), 10)
+        assert [f.time_usec for f in armed[:2]] == [HOLD_US + 4000, HOLD_US + 8000]
+        sim.wait_for_log("armed: clock released at t=0.100 s")
+        # AND WHEN the autopilot disarms (its answer to the 0.144 s frame), the clock
+        # stands on that frame again: the disarming answer is not applied
+        disarm_us = armed[-1].time_usec
+        assert disarm_us == 144_000
+        ap.answer(disarm_us, [0.0] * 4, armed=False)
+        second_hold = _while_held(ap, 0.4)
+        assert set(second_hold) == {disarm_us} and len(second_hold) >= 10
+        sim.wait_for_log("disarmed: clock held at t=0.144 s")
+        assert sim.stop() == 0
+        ap.repeats += len(_drain_sensor_frames(ap))
+    finally:
+        ap.close()
+    # AND the exit line counts the repeats while held as "held", not as resends
+    # (every repeat the autopilot saw is one or the other; outside the holds it answered
+    # at once, so resends are at most a scheduling hiccup or two)
+    held, resends = _counter(sim.log, "held"), _counter(sim.log, "resends")
+    assert held + resends == ap.repeats
+    assert held >= len(first_hold) + len(second_hold) - 2 and resends <= 2
+    assert "s of it held" in sim.log
+    # AND truth.csv has one row per frame, each frame once however long it was held,
+    # disarmed up to the held 0.1 s frame and ending with the disarm frame (armed: the
+    # command in force up to it; the disarming answer was never applied)
+    truth = read_truth(sim.truth)
+    assert truth["time_s"] == pytest.approx([0.004 * k for k in range(37)])
+    armed_rows = list(truth["armed"])
+    assert armed_rows == [0.0] * 26 + [1.0] * 11
+    assert truth["omega1_rad_s"][-1] > 0.0
+
+
+def test_hold_lets_an_armed_vehicle_fly_past_t_and_holds_at_its_disarm(
+        sim_factory, autopilot_factory):
+    # GIVEN a simulator holding from 0.1 s, and an autopilot armed from the first frame
+    sim = sim_factory("--hold-disarmed-after", str(HOLD_S))
+    ap = autopilot_factory(sim.port)
+    # WHEN it answers armed to 0.2 s
+    frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=True), 50)
+    # THEN the clock never stood still
+    assert frames[-1].time_usec == 200_000 and "clock held" not in sim.log
+    # AND WHEN it disarms, the clock stands on that frame
+    ap.answer(200_000, [0.0] * 4, armed=False)
+    assert set(_while_held(ap, 0.2)) == {200_000}
+    assert sim.stop() == 0
+    assert "disarmed: clock held at t=0.200 s" in sim.log
+    assert len(read_truth(sim.truth)["time_s"]) == 51
+
+
+def test_without_hold_disarmed_answers_keep_the_clock_running(sim_factory, autopilot_factory):
+    # GIVEN a lockstep simulator without --hold-disarmed-after
+    sim = sim_factory()
+    ap = autopilot_factory(sim.port)
+    # WHEN the autopilot answers disarmed for 0.4 s of simulated time
+    frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 100)
+    # THEN the clock ran to the end, nothing was held, and the exit line says held 0
+    assert frames[-1].time_usec == 400_000
+    assert sim.stop() == 0
+    assert "clock held" not in sim.log and _counter(sim.log, "held") == 0
+
+
+def test_hold_disarmed_after_is_refused_in_real_time():
+    # GIVEN --speed (real time) and --hold-disarmed-after together
+    run = subprocess.run([sys.executable, "-m", "sitl", "--port", str(_free_port()), "--speed",
+                          "2", "--hold-disarmed-after", "3"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=30)
+    # THEN the simulator refuses to start (status 2) and says why
+    assert run.returncode == 2
+    assert "--hold-disarmed-after needs lockstep" in run.stderr
