@@ -46,6 +46,7 @@ FRAME = ("MAVLink local NED about the autopilot's GPS_GLOBAL_ORIGIN: x North, y 
 #: The reference is on the circle when its horizontal distance from the centre is
 #: the radius within this [m].
 ON_CIRCLE_TOLERANCE_M = 0.01
+LAP_TOLERANCE_TURNS = 1e-3
 _TWO_PI = 2.0 * math.pi
 _NAMED = {"saturated_fraction": "SAT_FRAC", "p50": "CYC_P50", "p99": "CYC_P99", "max": "CYC_MAX"}
 
@@ -229,13 +230,15 @@ def turned_angle(ned_m: np.ndarray, centre_ne_m: tuple[float, float]) -> tuple[n
 def lap_start_times(time_s: np.ndarray, turned_rad: np.ndarray) -> list[float]:
     """Start time of each lap begun: lap k + 1 starts when 2 pi k has been turned.
 
-    Linear interpolation between the samples on either side of each crossing.
+    Linear interpolation between the samples on either side of each crossing. A lap
+    counts as begun only past LAP_TOLERANCE_TURNS: the reference's angle, read from its
+    positions, ends a one-lap circle at 1.0000005 turns, not a 2nd lap of 0.1 s.
     """
     t = np.asarray(time_s, dtype=float)
     if len(t) == 0:
         return []
     turned = np.maximum.accumulate(np.asarray(turned_rad, dtype=float))
-    laps = max(1, math.ceil(turned[-1] / _TWO_PI - 1e-9))
+    laps = max(1, math.ceil(turned[-1] / _TWO_PI - LAP_TOLERANCE_TURNS))
     starts = [float(t[0])]
     for k in range(1, laps):
         target = _TWO_PI * k

@@ -370,3 +370,12 @@ def test_positions_with_velocities_interpolate_to_well_below_a_millimetre():
     assert inside.all()
     assert np.abs(hermite - exact).max() < 1e-8
     assert 1.5e-4 < np.abs(linear - exact).max() < 2.5e-4  # 2e-4 m
+
+
+def test_a_hair_past_one_turn_is_not_a_second_lap():
+    # GIVEN a reference that turns 1.0000005 times (the angle read from positions)
+    t = np.linspace(0.0, 20.0, 501)
+    turned = np.linspace(0.0, 2 * math.pi * 1.0000005, 501)
+    # THEN one lap begun, so no "steady" stretch of a few samples
+    assert rpt.lap_start_times(t, turned) == [0.0]
+    assert len(rpt.lap_start_times(t, np.linspace(0.0, 2 * math.pi * 1.01, 501))) == 2
