@@ -23,45 +23,24 @@ from sitl.server import MAX_INSTANCE, ServerOptions, serve
 __all__ = ["main", "parse_args"]
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
-    return value
+def _checked(cast, ok, requirement: str):
+    """An argparse type: `cast` the text, then insist on ``ok(value)``."""
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"must be {requirement}, got {text}")
+        return value
+    return parse
 
 
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= value <= MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"must be in 0..{MAX_INSTANCE} (system id N+1 is "
-                                         f"one byte), got {value}")
-    return value
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a UDP port in 1..65535, got {value}")
-    return value
+_positive = _checked(float, lambda v: v > 0.0, "a positive finite number")
+_non_negative = _checked(float, lambda v: v >= 0.0, "a finite number >= 0")
+_instance = _checked(int, lambda v: 0 <= v <= MAX_INSTANCE,
+                     f"in 0..{MAX_INSTANCE} (system id N+1 is one byte)")
+_port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port in 1..65535")
 
 
 def parse_args(argv: list[str] | None = None) -> ServerOptions:

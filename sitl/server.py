@@ -507,6 +507,15 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
     mark = perf()  # when the last datagram came in (the answer that led to this frame)
     held_since = None  # wall time the clock was held on the current frame, else None
     was_armed = False  # whether an armed answer was ever applied (for the log lines)
+
+    def resend(lost: bool) -> None:
+        """The frame again: its answer was lost (a resend), or the clock is held."""
+        link.send(datagrams)
+        if lost:
+            stats.resends += 1
+        else:
+            stats.held += 1
+
     while True:
         t_us = sim.time_usec
         datagrams = sim.datagrams()
@@ -530,11 +539,7 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
                     log.info("autopilot silent for %.1f s (wall): exiting, so that no "
                              "simulator outlives its autopilot", idle_s)
                     return "autopilot silent"
-                link.send(datagrams)
-                if held_since is None:
-                    stats.resends += 1
-                else:
-                    stats.held += 1
+                resend(held_since is None)
                 deadline = now + resend_after
                 if shortened:
                     sock.settimeout(resend_after)
@@ -561,11 +566,7 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
             # frame's resend deadline.
             now = time.monotonic()
             if now >= deadline:
-                link.send(datagrams)
-                if held_since is None:
-                    stats.resends += 1
-                else:
-                    stats.held += 1
+                resend(held_since is None)
                 deadline = now + resend_after
             sock.settimeout(deadline - now)
             shortened = True
