@@ -299,11 +299,6 @@ class LineTo:
         self.duration_s = max(self._t_line + self._line.duration_s, self._yaw.duration_s)
         self._end = FlatOutput.at_rest(self.target_m, self._yaw.end)
 
-    @property
-    def peak_speed_m_s(self) -> float:
-        """Cruise speed of the line part [m/s] (below speed_m_s on short lines)."""
-        return self._line.peak
-
     def flat(self, t_s: float) -> FlatOutput:
         if t_s >= self.duration_s:
             return self._end

@@ -168,7 +168,6 @@ class InverseMixer:
         w_max = params.rotor_speed_max_rad_s if omega_max_rad_s is None else float(omega_max_rad_s)
         if not (math.isfinite(w_min) and math.isfinite(w_max) and 0.0 <= w_min < w_max):
             raise ValueError(f"need 0 <= omega_min < omega_max, got {w_min}, {w_max} rad/s")
-        self._params = params
         self._m = effectiveness_matrix(params)
         minv = np.linalg.inv(self._m)
         # Drop the inverse's round-off crumbs (~1e-17 relative) so that structural zeros
@@ -200,11 +199,6 @@ class InverseMixer:
     def thrust_range_n(self) -> tuple[float, float]:
         """Feasible total thrust with zero torque, ``4 cT omega_{min,max}**2`` [N]."""
         return self._thrust_min, self._thrust_max
-
-    @property
-    def effectiveness(self) -> np.ndarray:
-        """A copy of the effectiveness matrix M (see `effectiveness_matrix`)."""
-        return self._m.copy()
 
     def allocate_unbounded(self, wrench: Sequence[float] | np.ndarray) -> np.ndarray:
         """Ideal allocation ``s = M^-1 w``, no speed limits.
