@@ -11,11 +11,20 @@ with the true quantities it measures:
 - `Magnetometer`: the Earth's field at home (`earth_field_ned`) -> body FRD [gauss].
 - `Barometer`: true altitude AMSL -> ISA pressure [hPa], pressure altitude [m AMSL],
   temperature [degC].
-- `Gps`: true geodetic position and ENU velocity -> `GpsFix` (NED velocity, course).
+- `Gps`: (delayed) true geodetic position and ENU velocity -> `GpsFix` (NED
+  velocity, course).
 
-The noise today is white (``noise`` keys: one standard deviation per sample). To make a
-sensor realistic (bias, random walk, latency, RTK), extend its config dataclass and its
-``sample`` method; the suite and the server need not change.
+Noise models (all figures from the profile; every process draws from its own child
+generator, in blocks, and hands out plain floats):
+
+- IMU (every frame, 250 Hz): white noise from a density (sigma = density x sqrt(rate)),
+  a turn-on bias drawn once per seed, a bias random walk (step sigma = walk x sqrt(dt)),
+  and vibration noise scaled by (mean rotor speed / maximum)^2.
+- Barometer (50 Hz): white noise plus a first-order Gauss-Markov drift, as altitude.
+- Magnetometer (50 Hz): white noise.
+- GPS (10 Hz): the true state ``latency_s`` ago (the `SensorSuite` keeps the history),
+  plus a Gauss-Markov position bias and white position and velocity noise; eph/epv are
+  the position's total 1 sigma.
 
 Profiles live in ``config/sensors.toml`` as ``[profiles.NAME.imu|mag|baro|gps]``;
 `load_sensor_config` validates every value and names the key of a bad one.
@@ -24,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +47,7 @@ from sitl.geodesy import GeodeticTrack, Home
 __all__ = [
     "ImuConfig", "MagConfig", "BaroConfig", "GpsConfig", "SensorProfile", "MagneticField",
     "SensorConfig", "load_sensor_config",
-    "WhiteNoise", "Imu", "Magnetometer", "Barometer", "Gps", "GpsFix", "SensorSuite",
+    "WhiteNoise", "GaussMarkov", "Imu", "Magnetometer", "Barometer", "Gps", "GpsFix", "SensorSuite",
     "earth_field_ned", "isa_pressure_pa", "isa_altitude_m", "isa_temperature_c",
     "FIELDS_ACCEL", "FIELDS_GYRO", "FIELDS_MAG", "FIELDS_BARO",
 ]
@@ -66,12 +76,31 @@ def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
 
 @dataclass(frozen=True)
 class ImuConfig:
-    """Accelerometer and gyroscope, sampled every sensor frame (250 Hz)."""
+    """Accelerometer and gyroscope, sampled every sensor frame (250 Hz).
 
-    accel_noise_m_s2: float = _setting("accel_noise_m_s2", "m/s^2",
-                                       "accelerometer white noise, 1 sigma per sample")
-    gyro_noise_rad_s: float = _setting("gyro_noise_rad_s", "rad/s",
-                                       "gyroscope white noise, 1 sigma per sample")
+    Per axis: reading = truth + turn-on bias + random-walk bias + white noise
+    + vibration noise. White noise is given as a density and becomes a per-sample sigma
+    ``density * sqrt(rate)``; the bias random walk steps by ``walk * sqrt(dt)`` a frame.
+    """
+
+    accel_noise_density: float = _setting(
+        "accel_noise_density", "m/s^2/sqrt(Hz)", "accelerometer white-noise density")
+    accel_turn_on_bias_m_s2: float = _setting(
+        "accel_turn_on_bias_m_s2", "m/s^2", "accelerometer turn-on bias, 1 sigma (once a seed)")
+    accel_random_walk: float = _setting(
+        "accel_random_walk", "m/s^3/sqrt(Hz)", "accelerometer bias random walk")
+    gyro_noise_density: float = _setting(
+        "gyro_noise_density", "rad/s/sqrt(Hz)", "gyroscope white-noise density")
+    gyro_turn_on_bias_rad_s: float = _setting(
+        "gyro_turn_on_bias_rad_s", "rad/s", "gyroscope turn-on bias, 1 sigma (once a seed)")
+    gyro_random_walk: float = _setting(
+        "gyro_random_walk", "rad/s^2/sqrt(Hz)", "gyroscope bias random walk")
+    vibration_accel_m_s2: float = _setting(
+        "vibration_accel_m_s2", "m/s^2",
+        "accelerometer vibration noise at full rotor speed, 1 sigma per sample")
+    vibration_gyro_rad_s: float = _setting(
+        "vibration_gyro_rad_s", "rad/s",
+        "gyroscope vibration noise at full rotor speed, 1 sigma per sample")
 
 
 @dataclass(frozen=True)
@@ -85,30 +114,57 @@ class MagConfig:
 
 @dataclass(frozen=True)
 class BaroConfig:
-    """Barometer (noise expressed as altitude)."""
+    """Barometer (noise and drift expressed as altitude)."""
 
     rate_hz: float = _setting("rate_hz", "Hz", "update rate (must divide 250 Hz)",
                               exclusive_minimum=True)
     noise_m: float = _setting("noise_m", "m", "white noise of the pressure altitude, 1 sigma")
+    drift_m: float = _setting("drift_m", "m",
+                              "Gauss-Markov drift of the pressure altitude, stationary 1 sigma")
+    drift_time_constant_s: float = _setting("drift_time_constant_s", "s",
+                                            "correlation time of the drift", maximum=1e6,
+                                            exclusive_minimum=True)
 
 
 @dataclass(frozen=True)
 class GpsConfig:
-    """GPS receiver (3D fix always)."""
+    """GPS receiver (3D fix always).
+
+    Position = true position ``latency_s`` ago + Gauss-Markov bias + white noise;
+    velocity = true velocity ``latency_s`` ago + white noise. The reported accuracy
+    (HIL_GPS eph/epv) is the position's total 1 sigma per axis,
+    sqrt(noise^2 + bias^2), at least 1 cm.
+    """
 
     rate_hz: float = _setting("rate_hz", "Hz", "update rate (must divide 250 Hz)",
                               exclusive_minimum=True)
     horizontal_noise_m: float = _setting("horizontal_noise_m", "m",
                                          "white noise per horizontal axis, 1 sigma")
     vertical_noise_m: float = _setting("vertical_noise_m", "m", "white noise of altitude, 1 sigma")
+    horizontal_bias_m: float = _setting(
+        "horizontal_bias_m", "m",
+        "Gauss-Markov position bias per horizontal axis, stationary 1 sigma")
+    vertical_bias_m: float = _setting(
+        "vertical_bias_m", "m", "Gauss-Markov altitude bias, stationary 1 sigma")
+    bias_time_constant_s: float = _setting("bias_time_constant_s", "s",
+                                           "correlation time of the position bias",
+                                           maximum=1e6, exclusive_minimum=True)
     velocity_noise_m_s: float = _setting("velocity_noise_m_s", "m/s",
                                          "white noise per velocity axis, 1 sigma")
-    eph_m: float = _setting("eph_m", "m", "reported horizontal accuracy (HIL_GPS eph)",
-                            maximum=655.0, exclusive_minimum=True)
-    epv_m: float = _setting("epv_m", "m", "reported vertical accuracy (HIL_GPS epv)",
-                            maximum=655.0, exclusive_minimum=True)
+    latency_s: float = _setting("latency_s", "s",
+                                "age of the true state a fix describes", maximum=0.5)
     satellites: float = _setting("satellites", "", "satellites visible (integer)",
                                  maximum=254.0)
+
+    @property
+    def eph_m(self) -> float:
+        """Reported horizontal accuracy [m]: total 1 sigma per axis, at least 1 cm."""
+        return max(0.01, math.hypot(self.horizontal_noise_m, self.horizontal_bias_m))
+
+    @property
+    def epv_m(self) -> float:
+        """Reported vertical accuracy [m]: total 1 sigma, at least 1 cm."""
+        return max(0.01, math.hypot(self.vertical_noise_m, self.vertical_bias_m))
 
 
 @dataclass(frozen=True)
@@ -296,24 +352,97 @@ class WhiteNoise:
         return row
 
 
+class GaussMarkov:
+    """First-order Gauss-Markov processes (exponentially correlated noise), one vector a call.
+
+    x[k+1] = a x[k] + sqrt(1 - a^2) sigma w[k], a = exp(-dt / tau), w white N(0, 1);
+    x[0] is drawn from the stationary N(0, sigma^2), so the process is stationary from the
+    first sample: standard deviation sigma, autocorrelation exp(-|lag| / tau).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Owned from now on (two children are spawned: the start value and the steps).
+    sigmas : sequence of float
+        Stationary standard deviation of each component.
+    time_constant_s : float
+        Correlation time tau [s] (> 0).
+    dt_s : float
+        Time between calls [s].
+    block : int
+        Rows of white noise drawn per numpy call.
+    """
+
+    __slots__ = ("_a", "_x", "_noise", "_zero")
+
+    def __init__(self, rng: np.random.Generator, sigmas, time_constant_s: float, dt_s: float,
+                 block: int = 250):
+        sig = [float(s) for s in sigmas]
+        self._zero = not any(sig)
+        self._a = math.exp(-float(dt_s) / float(time_constant_s))
+        c = math.sqrt(1.0 - self._a * self._a)
+        r_start, r_step = rng.spawn(2)
+        self._x = ([0.0] * len(sig) if self._zero else
+                   (r_start.standard_normal(len(sig)) * np.array(sig)).tolist())
+        self._noise = WhiteNoise(r_step, [c * s for s in sig], block)
+
+    def __call__(self) -> list[float]:
+        """The current value (plain floats; do not modify), then one step on."""
+        x = self._x
+        if self._zero:
+            return x
+        a = self._a
+        self._x = [a * xi + wi for xi, wi in zip(x, self._noise())]
+        return x
+
+
 class Imu:
     """Accelerometer and gyroscope in body FRD.
+
+    Per axis: truth + turn-on bias (drawn once) + random-walk bias + white noise
+    + vibration noise x (mean rotor speed / maximum)^2.
 
     Parameters
     ----------
     config : ImuConfig
     rng : numpy.random.Generator
+        Owned from now on; one child each for the white noise, the turn-on bias, the
+        bias walk and the vibration, so that switching one on leaves the others alone.
+    rate_hz : float
+        Sample rate [Hz]: converts the densities (sigma = density x sqrt(rate)) and the
+        random walks (step = walk x sqrt(1 / rate)).
     """
 
-    __slots__ = ("config", "_noise", "_zero")
+    __slots__ = ("config", "rate_hz", "_white", "_walk", "_vib", "_bias", "_zero",
+                 "_walking", "_vibrating")
 
-    def __init__(self, config: ImuConfig, rng: np.random.Generator):
+    def __init__(self, config: ImuConfig, rng: np.random.Generator, rate_hz: float = 250.0):
         self.config = config
-        a, g = config.accel_noise_m_s2, config.gyro_noise_rad_s
-        self._noise = WhiteNoise(rng, (a, a, a, g, g, g))
-        self._zero = self._noise.is_zero
+        self.rate_hz = float(rate_hz)
+        c = config
+        r_white, r_turn_on, r_walk, r_vib = rng.spawn(4)
+        root_rate, root_dt = math.sqrt(self.rate_hz), math.sqrt(1.0 / self.rate_hz)
+        a, g = c.accel_noise_density * root_rate, c.gyro_noise_density * root_rate
+        self._white = WhiteNoise(r_white, (a, a, a, g, g, g))
+        a, g = c.accel_random_walk * root_dt, c.gyro_random_walk * root_dt
+        self._walk = WhiteNoise(r_walk, (a, a, a, g, g, g))
+        a, g = c.vibration_accel_m_s2, c.vibration_gyro_rad_s
+        self._vib = WhiteNoise(r_vib, (a, a, a, g, g, g))
+        a, g = c.accel_turn_on_bias_m_s2, c.gyro_turn_on_bias_rad_s
+        self._bias = ((r_turn_on.standard_normal(6) * np.array([a, a, a, g, g, g])).tolist()
+                      if a or g else [0.0] * 6)
+        self._walking = not self._walk.is_zero
+        self._vibrating = not self._vib.is_zero
+        self._zero = (self._white.is_zero and not self._walking and not self._vibrating
+                      and not any(self._bias))
 
-    def sample(self, specific_force_flu, rates_flu) -> tuple[float, ...]:
+    @property
+    def bias(self) -> tuple[float, ...]:
+        """Current bias (turn-on + walk): 3 accel [m/s^2], 3 gyro [rad/s], body FRD."""
+        return tuple(self._bias)
+
+    def sample(self, specific_force_flu, rates_flu, rotor_ratio: float = 0.0
+               ) -> tuple[float, ...]:
         """One IMU reading.
 
         Parameters
@@ -322,6 +451,9 @@ class Imu:
             True specific force (acceleration minus gravity) in body FLU [m/s^2].
         rates_flu : (float, float, float)
             True body rates p, q, r in FLU [rad/s].
+        rotor_ratio : float
+            Mean rotor speed / maximum rotor speed [-]; scales the vibration noise by
+            its square.
 
         Returns
         -------
@@ -332,8 +464,15 @@ class Imu:
         gx, gy, gz = flu_to_frd(rates_flu)
         if self._zero:
             return ax, ay, az, gx, gy, gz
-        n = self._noise()
-        return ax + n[0], ay + n[1], az + n[2], gx + n[3], gy + n[4], gz + n[5]
+        b = self._bias
+        if self._walking:
+            b = self._bias = [bi + wi for bi, wi in zip(b, self._walk())]
+        n = self._white()
+        e = [bi + ni for bi, ni in zip(b, n)]
+        if self._vibrating:
+            s = float(rotor_ratio) ** 2
+            e = [ei + s * vi for ei, vi in zip(e, self._vib())]
+        return ax + e[0], ay + e[1], az + e[2], gx + e[3], gy + e[4], gz + e[5]
 
 
 class Magnetometer:
@@ -368,29 +507,34 @@ class Magnetometer:
 
 
 class Barometer:
-    """Static-pressure sensor following the ISA.
+    """Static-pressure sensor following the ISA, with white noise and a slow drift.
 
     Parameters
     ----------
     config : BaroConfig
     rng : numpy.random.Generator
+        Owned from now on; one child for the white noise, one for the drift.
     """
 
-    __slots__ = ("config", "_noise")
+    __slots__ = ("config", "_noise", "_drift")
 
     def __init__(self, config: BaroConfig, rng: np.random.Generator):
         self.config = config
-        self._noise = WhiteNoise(rng, (config.noise_m,))
+        r_white, r_drift = rng.spawn(2)
+        self._noise = WhiteNoise(r_white, (config.noise_m,))
+        self._drift = GaussMarkov(r_drift, (config.drift_m,), config.drift_time_constant_s,
+                                  1.0 / config.rate_hz)
 
     def sample(self, alt_amsl_m: float) -> tuple[float, float, float]:
-        """One reading for the true altitude AMSL [m].
+        """One reading for the true altitude AMSL [m] (one call per baro update).
 
         Returns
         -------
         (abs_pressure [hPa], pressure_alt [m AMSL], temperature [degC])
-            The noise is added as altitude, so pressure and pressure altitude agree.
+            Noise and drift are added as altitude, so pressure and pressure altitude
+            agree.
         """
-        measured_alt = alt_amsl_m + self._noise()[0]
+        measured_alt = alt_amsl_m + self._noise()[0] + self._drift()[0]
         return (isa_pressure_pa(measured_alt) * 0.01, measured_alt,
                 isa_temperature_c(alt_amsl_m))
 
@@ -433,42 +577,52 @@ class GpsFix:
 
 
 class Gps:
-    """GPS receiver: the true position and velocity plus white noise.
+    """GPS receiver: a (delayed) true position and velocity plus bias and white noise.
+
+    The receiver reports what it is given; the delay is the `SensorSuite`'s (it keeps
+    the history of true states).
 
     Parameters
     ----------
     config : GpsConfig
     rng : numpy.random.Generator
+        Owned from now on; one child for the white noise, one for the bias.
     """
 
-    __slots__ = ("config", "_noise")
+    __slots__ = ("config", "_noise", "_bias")
 
     def __init__(self, config: GpsConfig, rng: np.random.Generator):
         self.config = config
-        h, v, s = config.horizontal_noise_m, config.vertical_noise_m, config.velocity_noise_m_s
-        self._noise = WhiteNoise(rng, (h, h, v, s, s, s), block=50)
+        c = config
+        h, v, s = c.horizontal_noise_m, c.vertical_noise_m, c.velocity_noise_m_s
+        r_white, r_bias = rng.spawn(2)
+        self._noise = WhiteNoise(r_white, (h, h, v, s, s, s), block=50)
+        hb, vb = c.horizontal_bias_m, c.vertical_bias_m
+        self._bias = GaussMarkov(r_bias, (hb, hb, vb), c.bias_time_constant_s,
+                                 1.0 / c.rate_hz, block=50)
 
     def sample(self, geodetic_true, velocity_enu_m_s, track: GeodeticTrack) -> GpsFix:
-        """One fix.
+        """One fix (one call per GPS update: the bias steps once a call).
 
         Parameters
         ----------
         geodetic_true : (float, float, float)
-            True lat [deg], lon [deg], alt [m AMSL].
+            True lat [deg], lon [deg], alt [m AMSL] the fix describes.
         velocity_enu_m_s : (float, float, float)
             True velocity in world ENU [m/s].
         track : GeodeticTrack
-            Turns the ENU position noise [m] into geodetic offsets.
+            Turns the ENU position errors [m] into geodetic offsets.
         """
         ne, nn, nu, nve, nvn, nvu = self._noise()
-        lat, lon, alt = track.offset(geodetic_true, ne, nn, nu)
+        be, bn, bu = self._bias()
+        lat, lon, alt = track.offset(geodetic_true, ne + be, nn + bn, nu + bu)
         ve, vn, vu = velocity_enu_m_s
         vn, ve, vd = vn + nvn, ve + nve, -(vu + nvu)
         speed = math.hypot(vn, ve)
         cog = math.degrees(math.atan2(ve, vn)) % 360.0 if speed >= 0.005 else None
         c = self.config
-        return GpsFix(lat, lon, alt, (vn, ve, vd), speed, cog, c.eph_m, c.epv_m, 3,
-                      int(c.satellites))
+        return GpsFix(float(lat), float(lon), float(alt), (float(vn), float(ve), float(vd)),
+                      speed, cog, c.eph_m, c.epv_m, 3, int(c.satellites))
 
 
 class SensorSuite:
@@ -488,6 +642,13 @@ class SensorSuite:
     multiple of ``frame_rate_hz / rate_hz``, so frame 0 carries all of them. Between
     updates the last magnetometer and barometer readings stay in place (HIL_SENSOR
     always carries every field; ``fields_updated`` says which are new).
+
+    GPS latency: `record_truth` is called once a frame with the frame's true geodetic
+    position and ENU velocity; `gps_sample` reports the state ``latency_s`` before the
+    newest recorded frame, interpolated linearly between the two frames around it
+    (exact, no interpolation, when the latency is a whole number of frames). Until the
+    history reaches that far back (the first ``latency_s`` of a run) it reports the
+    oldest recorded state.
     """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator,
@@ -495,7 +656,7 @@ class SensorSuite:
         p = config.profile
         r_imu, r_mag, r_baro, r_gps = rng.spawn(4)
         self.config = config
-        self.imu = Imu(p.imu, r_imu)
+        self.imu = Imu(p.imu, r_imu, frame_rate_hz)
         self.mag = Magnetometer(p.mag, earth_field_ned(config.field), r_mag)
         self.baro = Barometer(p.baro, r_baro)
         self.gps = Gps(p.gps, r_gps)
@@ -504,14 +665,46 @@ class SensorSuite:
         self.gps_every = round(frame_rate_hz / p.gps.rate_hz)
         self._mag_last = (0.0, 0.0, 0.0)
         self._baro_last = (0.0, 0.0, 0.0)
+        delay = round(p.gps.latency_s * frame_rate_hz, 9)   # [frames], float noise removed
+        self._delay_whole = int(delay)
+        self._delay_frac = delay - self._delay_whole
+        self._history: deque = deque(maxlen=self._delay_whole + 2)
 
     def gps_due(self, frame: int) -> bool:
         """Whether frame `frame` carries a GPS fix."""
         return frame % self.gps_every == 0
 
+    def record_truth(self, geodetic, velocity_enu_m_s) -> None:
+        """Remember this frame's true (lat, lon, alt) and ENU velocity for the GPS."""
+        self._history.append((tuple(geodetic), tuple(velocity_enu_m_s)))
+
+    def delayed_truth(self) -> tuple:
+        """((lat, lon, alt), (v_east, v_north, v_up)) ``latency_s`` before the newest
+        recorded frame (see the class notes)."""
+        h = self._history
+        if not h:
+            raise ValueError("record_truth was never called")
+        newer = len(h) - 1 - self._delay_whole
+        frac = self._delay_frac
+        if newer < 0 or (newer == 0 and frac):
+            return h[0]
+        if not frac:
+            return h[newer]
+        (g1, v1), (g0, v0) = h[newer], h[newer - 1]
+        w1 = 1.0 - frac
+        return (tuple(a * w1 + b * frac for a, b in zip(g1, g0)),
+                tuple(a * w1 + b * frac for a, b in zip(v1, v0)))
+
+    def gps_sample(self, track: GeodeticTrack) -> GpsFix:
+        """The GPS fix of the newest recorded frame: the delayed truth through `Gps`."""
+        geodetic, velocity = self.delayed_truth()
+        return self.gps.sample(geodetic, velocity, track)
+
     def hil_sensor(self, frame: int, specific_force_flu, rates_flu, q_enu_flu,
-                   alt_amsl_m: float) -> tuple:
+                   alt_amsl_m: float, rotor_ratio: float = 0.0) -> tuple:
         """The HIL_SENSOR fields of one frame (all but time_usec and id).
+
+        `rotor_ratio` is the mean rotor speed over the maximum (IMU vibration).
 
         Returns
         -------
@@ -529,5 +722,5 @@ class SensorSuite:
             updated |= FIELDS_BARO
         mx, my, mz = self._mag_last
         pressure_hpa, pressure_alt, temperature = self._baro_last
-        return (*self.imu.sample(specific_force_flu, rates_flu), mx, my, mz,
+        return (*self.imu.sample(specific_force_flu, rates_flu, rotor_ratio), mx, my, mz,
                 pressure_hpa, 0.0, pressure_alt, temperature, updated)

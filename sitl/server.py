@@ -186,15 +186,18 @@ class Simulation:
         geo = track.anchor(x[0], x[1], x[2]) if gps_due else track.at(x[0], x[1], x[2])
         self.geodetic = geo
         out = []
+        self.suite.record_truth(geo, (x[3], x[4], x[5]))  # the GPS reports from the past
         if gps_due:
-            out.append(self._pack(self._hil_gps(
-                t_us, self.suite.gps.sample(geo, (x[3], x[4], x[5]), track))))
+            out.append(self._pack(self._hil_gps(t_us, self.suite.gps_sample(track))))
+        w = self.omega
+        rotor_ratio = (w[0] + w[1] + w[2] + w[3]) / (4.0 * self.omega_max)
         force_flu = specific_force_body(x, self.omega, self.consts)
         q_flu = (x[6], x[7], x[8], x[9])
         rates_flu = (x[10], x[11], x[12])
         self._truth_inputs = (t_us, geo, force_flu, rates_flu)
         out.append(self._pack(mavlink.MAVLink_hil_sensor_message(
-            t_us, *self.suite.hil_sensor(k, force_flu, rates_flu, q_flu, geo[2]))))
+            t_us, *self.suite.hil_sensor(k, force_flu, rates_flu, q_flu, geo[2],
+                                        rotor_ratio))))
         return out
 
     def truth_datagram(self) -> bytes:
