@@ -177,6 +177,7 @@ class Autopilot:
                 self.gcs.send(self.missions.item_reached(seq))
             if mission.current_seq != self._last_seq:
                 self._last_seq = mission.current_seq
+                self.missions.set_current(mission.current_seq)  # downloads see it too
                 due.append("MISSION_CURRENT")
             if mission.finished and not mission.ends_on_ground \
                     and self.commander.mode is FlightMode.AUTO_MISSION:
@@ -213,7 +214,6 @@ class Autopilot:
             state = mavlink.MISSION_STATE_NO_MISSION if not self.commander.mission_items \
                 else mavlink.MISSION_STATE_NOT_STARTED
         else:
-            self.missions.set_current(mission.current_seq)
             state = mavlink.MISSION_STATE_COMPLETE if mission.finished else \
                 mavlink.MISSION_STATE_ACTIVE
         return self.missions.mission_current(state)
