@@ -1,5 +1,6 @@
 # __main__.py - `python -m autopilot`: the autopilot process
-"""Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--instance N]"""
+"""Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
+[--instance N]"""
 from __future__ import annotations
 
 import argparse
@@ -11,7 +12,7 @@ from autopilot.app import Autopilot, AutopilotConfig
 from autopilot.config import CONFIG_DIR, ConfigError
 from autopilot.control.config import load_controller
 from autopilot.control.lqr import UnstableLoopError
-from autopilot.estimation.complementary import load_estimator_config
+from autopilot.estimation.select import ESTIMATORS, load_estimator_config
 from autopilot.links.gcs_link import default_gcs_urls
 from autopilot.vehicle.params import load_vehicle
 
@@ -27,6 +28,8 @@ def main(argv=None) -> int:
     parser.add_argument("--gcs", action="append", default=None, metavar="URL",
                         help="ground-station link, any pymavlink connection string; "
                              "repeatable (default udpout:127.0.0.1:14550 and :14540+N)")
+    parser.add_argument("--estimator", choices=sorted(ESTIMATORS), default=None,
+                        help="estimator to fly on (default: estimator.toml's type)")
     parser.add_argument("--instance", type=int, default=0,
                         help="vehicle instance N: system id N+1, ports as PX4 SITL")
     args = parser.parse_args(argv)
@@ -36,7 +39,7 @@ def main(argv=None) -> int:
         cfg = AutopilotConfig(
             vehicle=load_vehicle(args.config / "vehicle.toml"),
             controller=load_controller(args.config / "controller.toml"),
-            estimator=load_estimator_config(args.config / "estimator.toml"),
+            estimator=load_estimator_config(args.config / "estimator.toml", args.estimator),
             sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
             system_id=args.instance + 1)

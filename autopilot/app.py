@@ -18,7 +18,7 @@ from autopilot.control.config import ControllerConfig
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.cycle_stats import CycleHistogram
-from autopilot.estimation.complementary import ComplementaryConfig, ComplementaryEstimator
+from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.links.gcs_link import GcsLinks
 from autopilot.links.mavlink import mavlink
 from autopilot.links.sim_link import SimFrame, SimLink
@@ -41,7 +41,7 @@ SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops ta
 class AutopilotConfig:
     vehicle: VehicleParams
     controller: ControllerConfig
-    estimator: ComplementaryConfig
+    estimator: EstimatorConfig
     sim_url: str
     gcs_urls: list[str]
     system_id: int = 1
@@ -56,7 +56,7 @@ class Autopilot:
         self.vehicle = cfg.vehicle
         self.controller, self.design = design_controller(cfg.vehicle, cfg.controller)
         self.mixer = InverseMixer(cfg.vehicle)
-        self.estimator = ComplementaryEstimator(cfg.estimator, cfg.vehicle.gravity_m_s2)
+        self.estimator = make_estimator(cfg.estimator, cfg.vehicle.gravity_m_s2)
         self.nav = Navigator(cfg.navigator)
         self.commander = Commander(self.nav, self._make_executor, self.estimator.name)
         self.sim = SimLink(cfg.sim_url, cfg.system_id)

@@ -3,43 +3,17 @@ import math
 
 import pytest
 
-from autopilot.estimation.complementary import ComplementaryEstimator, load_estimator_config
-from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
-from autopilot.vehicle.frames import euler_to_quat, quat_to_rotation
+from autopilot.estimation.complementary import ComplementaryEstimator, load_complementary_config
+from autopilot.messages import ImuSample
+import still_samples
+from still_samples import ALT0, G, LAT0, LON0
 
-CFG = load_estimator_config()
-G = 9.8
-LAT0, LON0, ALT0 = 47.397742, 8.545594, 488.0
-INCLINATION = math.radians(63.0)
+CFG = load_complementary_config()
 
 
-def field_body(roll, pitch, yaw, declination_deg=CFG.mag_declination_deg):
-    """Earth field in body FLU [gauss] for an attitude (ENU world)."""
-    bearing = math.pi / 2 - math.radians(declination_deg)   # from East, CCW
-    h = 0.48 * math.cos(INCLINATION)
-    world = (h * math.cos(bearing), h * math.sin(bearing), -0.48 * math.sin(INCLINATION))
-    r = quat_to_rotation(euler_to_quat(roll, pitch, yaw))
-    return tuple(sum(r[i][j] * world[i] for i in range(3)) for j in range(3))
-
-
-def gravity_body(roll, pitch, yaw):
-    r = quat_to_rotation(euler_to_quat(roll, pitch, yaw))
-    return tuple(r[2][j] * G for j in range(3))   # specific force at rest: +g up
-
-
-def at_rest(est, seconds, roll=0.0, pitch=0.0, yaw=0.0, t0=0.0, fix=None):
-    """Feed `seconds` of a still vehicle at 250 Hz (GPS 10 Hz, baro and mag 50 Hz)."""
-    fix = fix or (LAT0, LON0, ALT0)
-    n = round(seconds * 250)
-    for k in range(n):
-        t = t0 + k / 250
-        if k % 25 == 0:
-            est.update_gps(GpsFix(t, *fix, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10))
-        if k % 5 == 0:
-            est.update_baro(BaroSample(t, fix[2], 955.0))
-            est.update_mag(MagSample(t, field_body(roll, pitch, yaw)))
-        est.predict(ImuSample(t, gravity_body(roll, pitch, yaw), (0.0, 0.0, 0.0)))
-    return t0 + n / 250
+def at_rest(est, seconds, *args, **kw):
+    return still_samples.at_rest(est, seconds, *args, declination_deg=CFG.mag_declination_deg,
+                                 **kw)
 
 
 def test_initialises_level_and_heading_from_accelerometer_and_magnetometer():

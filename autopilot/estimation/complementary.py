@@ -23,9 +23,9 @@ import pymap3d
 
 from autopilot.config import CONFIG_DIR, Limits, load_dataclass, read_toml
 from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
-from autopilot.vehicle.frames import euler_to_quat, quat_to_euler, wrap_pi
+from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_euler, wrap_pi
 
-__all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_estimator_config"]
+__all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_complementary_config"]
 
 # GPS older than this [s] makes the estimate unhealthy.
 GPS_TIMEOUT_S = 1.0
@@ -56,8 +56,8 @@ class ComplementaryConfig:
     init_time_s: float = _setting("init_time_s", "s", "initialisation time")
 
 
-def load_estimator_config(path: Path | str | None = None) -> ComplementaryConfig:
-    """Read and validate config/estimator.toml (or `path`)."""
+def load_complementary_config(path: Path | str | None = None) -> ComplementaryConfig:
+    """Read and validate the [complementary] table of config/estimator.toml (or `path`)."""
     path = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
     return load_dataclass(ComplementaryConfig, read_toml(path), path)
 
@@ -123,6 +123,7 @@ class ComplementaryEstimator:
     """
 
     name = "complementary"
+    config_type = ComplementaryConfig
 
     def __init__(self, config: ComplementaryConfig, gravity_m_s2: float):
         self.config = config
@@ -201,7 +202,7 @@ class ComplementaryEstimator:
                 wx += k * (fy * ez - fz * ey)
                 wy += k * (fz * ex - fx * ez)
                 wz += k * (fx * ey - fy * ex)
-        self._q = _integrate(self._q, (wx, wy, wz), dt)
+        self._q = quat_integrate(self._q, (wx, wy, wz), dt)
         a = _rotate(self._q, imu.accel_m_s2)
         q_a = self.config.accel_noise_m_s2 ** 2 / dt  # white noise density -> per step
         self._axes[0].predict(a[0], dt, q_a)
@@ -257,20 +258,3 @@ class ComplementaryEstimator:
         return StateEstimate(t, (px, py, pz), tuple(a.v for a in self._axes), self._q,
                              quat_to_euler(self._q), self._rates, healthy)
 
-
-def _integrate(q, w, dt):
-    """q advanced by body rate w [rad/s] held for dt [s] (exact rotation, renormalised)."""
-    wx, wy, wz = w
-    n = math.sqrt(wx * wx + wy * wy + wz * wz)
-    if n * dt < 1e-12:
-        return q
-    half = 0.5 * n * dt
-    s = math.sin(half) / n
-    dw, dx, dy, dz = math.cos(half), wx * s, wy * s, wz * s
-    a, b, c, d = q
-    qw = a * dw - b * dx - c * dy - d * dz
-    qx = a * dx + b * dw + c * dz - d * dy
-    qy = a * dy - b * dz + c * dw + d * dx
-    qz = a * dz + b * dy - c * dx + d * dw
-    inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    return qw * inv, qx * inv, qy * inv, qz * inv

@@ -15,7 +15,7 @@ from autopilot.links.mavlink import encoder, mavlink
 from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
 from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
 
-__all__ = ["SimFrame", "SimLink", "parse_sim_url"]
+__all__ = ["SimFrame", "SimDecoder", "SimLink", "parse_sim_url"]
 
 _ACCEL_BITS = 0x7
 _MAG_BITS = 0x1C0
@@ -70,8 +70,12 @@ class SimLink:
         self.sock.bind(("127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost")
                         else "0.0.0.0", 0))
         self.mav = encoder(system_id)
-        self.malformed = 0      # datagrams that did not decode
-        self._pending_gps: GpsFix | None = None
+        self.decoder = SimDecoder(self.mav)
+
+    @property
+    def malformed(self) -> int:
+        """Datagrams (or their tails) that did not decode."""
+        return self.decoder.malformed
 
     def close(self) -> None:
         self.sock.close()
@@ -104,7 +108,7 @@ class SimLink:
             return frames
         sock.setblocking(False)
         while True:
-            frame = self._decode(data, time.perf_counter_ns())
+            frame = self.decoder.decode(data, time.perf_counter_ns())
             if frame is not None:
                 frames.append(frame)
             try:
@@ -112,7 +116,17 @@ class SimLink:
             except (BlockingIOError, ConnectionRefusedError):
                 return frames
 
-    def _decode(self, data: bytes, received_ns: int) -> SimFrame | None:
+
+class SimDecoder:
+    """HIL datagrams -> SimFrame, no I/O: what SimLink reads, and what an in-process
+    harness feeds the estimator with."""
+
+    def __init__(self, mav=None):
+        self.mav = mav or encoder(0)
+        self.malformed = 0      # datagrams (or their tails) that did not decode
+        self._pending_gps: GpsFix | None = None
+
+    def decode(self, data: bytes, received_ns: int = 0) -> SimFrame | None:
         """The frame a datagram closes, if any (a datagram may hold several messages)."""
         frame = None
         offset, size = 0, len(data)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 __all__ = [
-    "quat_to_euler", "euler_to_quat", "quat_to_rotation", "wrap_pi",
+    "quat_to_euler", "euler_to_quat", "quat_to_rotation", "quat_integrate", "wrap_pi",
     "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu",
     "euler_enu_flu_to_ned_frd", "euler_ned_frd_to_enu_flu",
     "quat_enu_flu_to_ned_frd", "quat_ned_frd_to_enu_flu",
@@ -59,6 +59,27 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
             sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy)
+
+
+def quat_integrate(q: Quat, w: Vec3, dt: float) -> Quat:
+    """q advanced by body rate w [rad/s] held for dt [s]: q (x) exp(w dt / 2), renormalised.
+
+    Exact for a constant rate; with dt = 1 it applies a body-frame rotation vector w [rad].
+    """
+    wx, wy, wz = w
+    n = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if n * dt < 1e-12:
+        return q
+    half = 0.5 * n * dt
+    s = math.sin(half) / n
+    dw, dx, dy, dz = math.cos(half), wx * s, wy * s, wz * s
+    a, b, c, d = q
+    qw = a * dw - b * dx - c * dy - d * dz
+    qx = a * dx + b * dw + c * dz - d * dy
+    qy = a * dy - b * dz + c * dw + d * dx
+    qz = a * dz + b * dy - c * dx + d * dw
+    inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return qw * inv, qx * inv, qy * inv, qz * inv
 
 
 def enu_to_ned(v: Vec3) -> Vec3:

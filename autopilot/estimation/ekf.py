@@ -1,0 +1,573 @@
+# ekf.py - error-state extended Kalman filter on IMU, GPS, barometer and magnetometer (no I/O)
+"""Error-state EKF: the nominal state is integrated from the IMU, a 19-state error
+covariance is propagated beside it, and measurements correct the error, which is then
+folded back into the nominal state (Sola, "Quaternion kinematics for the error-state
+Kalman filter", 2017, sections 5 and 6; PX4's EKF2 and ArduPilot's EKF3 are the same
+family with a delayed fusion horizon instead of our state buffer).
+
+Frames are the paper's: world ENU about the origin (the first GPS fix on the ground),
+body FLU. Nominal state: position p [m], velocity v [m/s], attitude q (body -> world),
+gyro bias b_g [rad/s], accelerometer bias b_a [m/s^2] (both body), GPS position bias
+b_gps [m] (world) and barometer bias b_baro [m]. Error state (19):
+
+    0:3 dp, 3:6 dv, 6:9 dtheta (body-frame rotation vector: q_true = q (x) exp(dtheta)),
+    9:12 db_g, 12:15 db_a, 15:18 db_gps, 18 db_baro.
+
+Why the two sensor-bias states: a receiver's error is mostly slow (multipath, the
+atmosphere: PX4's simulator models it as a 30 s correlated walk), and a barometer
+drifts. Treating either as white noise makes the filter trust its own position far
+more than it should, and then it is neither consistent nor able to gate outliers
+honestly. Neither bias is observable on its own; the states carry their uncertainty.
+
+Latency: the GPS reports where the vehicle was `gps_delay_s` ago (PX4's EKF2_GPS_DELAY).
+A short buffer holds the nominal position and velocity of recent IMU samples; the
+innovation compares the fix with the buffered state of its time, and the update acts
+on the current error through dp(t - d) = dp - d dv (the error moves little in 0.1 s).
+
+Measurement updates are scalar and sequential (no matrix inverse); each group
+(GPS horizontal position, vertical, velocity, baro, heading) is gated as a whole on
+its per-axis innovation test ratio y^2 / (gate^2 S), as EKF2 does; rejected groups are
+counted. A horizontal position rejected for `gps_reset_timeout_s` is reset to the GPS.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+
+from autopilot.config import CONFIG_DIR, Limits, load_dataclass, read_toml
+from autopilot.estimation.lowpass import LowPass2p
+from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
+from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_euler,
+                                      quat_to_rotation, wrap_pi)
+
+__all__ = ["EkfConfig", "Ekf", "NominalState", "FusionStats", "load_ekf_config", "N_STATES"]
+
+N_STATES = 19
+P_, V_, TH_, BG_, BA_, BGPS_, BBARO_ = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
+                                        slice(12, 15), slice(15, 18), 18)
+GPS_TIMEOUT_S = 1.0   # a fix older than this makes the estimate unhealthy
+_I3 = np.eye(3)
+
+
+def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
+             maximum: float = math.inf, positive: bool = True):
+    return field(metadata={"limits": Limits(f"ekf.{key}", unit, description, minimum,
+                                            maximum, exclusive_minimum=positive)})
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Noise model and gates of the EKF (config/estimator.toml, table [ekf])."""
+
+    accel_noise_density: float = _setting("accel_noise_density", "m/s^2/sqrt(Hz)",
+                                          "accelerometer white noise")
+    gyro_noise_density: float = _setting("gyro_noise_density", "rad/s/sqrt(Hz)",
+                                         "gyro white noise")
+    accel_bias_walk: float = _setting("accel_bias_walk", "m/s^3/sqrt(Hz)",
+                                      "accelerometer bias random walk")
+    gyro_bias_walk: float = _setting("gyro_bias_walk", "rad/s^2/sqrt(Hz)",
+                                     "gyro bias random walk")
+    accel_bias_init_m_s2: float = _setting("accel_bias_init_m_s2", "m/s^2",
+                                           "accelerometer bias 1 sigma at start")
+    gyro_bias_init_rad_s: float = _setting("gyro_bias_init_rad_s", "rad/s",
+                                           "gyro bias 1 sigma at start")
+    gps_delay_s: float = _setting("gps_delay_s", "s", "GPS latency", 0.0, 0.5, False)
+    gps_position_floor_m: float = _setting("gps_position_floor_m", "m",
+                                           "floor under the receiver's stated accuracy")
+    gps_velocity_noise_m_s: float = _setting("gps_velocity_noise_m_s", "m/s",
+                                             "GPS velocity noise")
+    gps_bias_share: float = _setting("gps_bias_share", "",
+                                     "share of the stated GPS variance that wanders",
+                                     0.0, 0.99, False)
+    gps_bias_time_constant_s: float = _setting("gps_bias_time_constant_s", "s",
+                                               "GPS bias correlation time")
+    baro_noise_m: float = _setting("baro_noise_m", "m", "barometer white noise")
+    baro_bias_walk: float = _setting("baro_bias_walk", "m/sqrt(s)",
+                                     "barometer drift random walk")
+    mag_noise_gauss: float = _setting("mag_noise_gauss", "gauss", "magnetometer noise")
+    mag_declination_deg: float = _setting("mag_declination_deg", "deg",
+                                          "magnetic declination", -180.0, 180.0, False)
+    mag_inclination_deg: float = _setting("mag_inclination_deg", "deg",
+                                          "magnetic inclination (dip)", -89.0, 89.0, False)
+    gps_gate_sigma: float = _setting("gps_gate_sigma", "", "GPS innovation gate")
+    baro_gate_sigma: float = _setting("baro_gate_sigma", "", "barometer innovation gate")
+    mag_gate_sigma: float = _setting("mag_gate_sigma", "", "heading innovation gate")
+    gps_reset_timeout_s: float = _setting("gps_reset_timeout_s", "s",
+                                          "rejected GPS position time before a reset")
+    init_time_s: float = _setting("init_time_s", "s", "still time before initialising")
+    gyro_cutoff_hz: float = _setting("gyro_cutoff_hz", "Hz",
+                                     "low-pass on the rates the controller gets (0 = off)",
+                                     positive=False)
+    imu_rate_hz: float = _setting("imu_rate_hz", "Hz", "nominal IMU rate")
+
+
+def load_ekf_config(path: Path | str | None = None) -> EkfConfig:
+    """Read and validate the [ekf] table of config/estimator.toml (or `path`)."""
+    path = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
+    return load_dataclass(EkfConfig, read_toml(path), path)
+
+
+@dataclass(frozen=True)
+class NominalState:
+    """The filter's nominal state (see the module docstring for frames and units)."""
+
+    position_m: tuple
+    velocity_m_s: tuple
+    quaternion: tuple
+    gyro_bias_rad_s: tuple
+    accel_bias_m_s2: tuple
+    gps_bias_m: tuple
+    baro_bias_m: float
+
+
+@dataclass
+class FusionStats:
+    """Per measurement group: fusions accepted and rejected, and the summed normalised
+    innovation squared (NIS) and its degrees of freedom over the accepted ones."""
+
+    accepted: int = 0
+    rejected: int = 0
+    nis_sum: float = 0.0
+    nis_dof: int = 0
+    last_test_ratio: float = 0.0
+
+
+def _skew(x, y, z):
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
+
+
+class Ekf:
+    """Feed samples in time order: ``predict(imu)`` at the IMU rate, then ``update_gps``,
+    ``update_baro``, ``update_mag`` as they arrive; read ``estimate()``."""
+
+    name = "ekf"
+    config_type = EkfConfig
+
+    def __init__(self, config: EkfConfig, gravity_m_s2: float):
+        c = self.config = config
+        self.g = gravity_m_s2
+        self.origin: tuple[float, float, float] | None = None  # lat, lon [deg], alt [m AMSL]
+        self._declination = math.radians(c.mag_declination_deg)
+        self._north_angle = math.pi / 2 - self._declination  # field bearing from East, CCW
+        tan_dip = math.tan(math.radians(c.mag_inclination_deg))
+        self._mag_bearing_row = (math.cos(self._north_angle) * tan_dip,
+                                 math.sin(self._north_angle) * tan_dip, 1.0)
+        # nominal state
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._bg = [0.0, 0.0, 0.0]
+        self._ba = [0.0, 0.0, 0.0]
+        self._bgps = [0.0, 0.0, 0.0]
+        self._bbaro = 0.0           # baro altitude - (origin altitude + p_z) [m]
+        self.P = np.zeros((N_STATES, N_STATES))
+        self._F = np.eye(N_STATES)
+        self._Q = np.zeros(N_STATES)
+        self._dx = np.zeros(N_STATES)
+        self._q_key = None
+        self._decay_dt = self._decay_value = None
+        self._queue: deque = deque(maxlen=16)   # (fuse, args) waiting for a cycle
+        self._last_force = (0.0, 0.0, gravity_m_s2)                    # body [m/s^2]
+        self._last_rotation = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        self.dropped_measurements = 0
+        # (t, p - correction so far, v - correction so far), newest last
+        self._history: deque = deque(maxlen=max(2, int(round(c.gps_delay_s * c.imu_rate_hz)) + 4))
+        self._correction = [0.0] * 6
+        self._time_s: float | None = None
+        self._last_imu: ImuSample | None = None
+        self._rates = (0.0, 0.0, 0.0)
+        self._gyro_filter = (LowPass2p(c.imu_rate_hz, c.gyro_cutoff_hz)
+                             if c.gyro_cutoff_hz > 0.0 else None)
+        self._last_gps: GpsFix | None = None
+        self._last_baro: BaroSample | None = None
+        self._last_mag: MagSample | None = None
+        self._init_accel = [0.0, 0.0, 0.0]
+        self._init_count = 0
+        self._init_start_s: float | None = None
+        self._last_position_fusion_s = -math.inf
+        self._rejecting_since_s: float | None = None
+        self.gps_resets = 0
+        self.stats = {k: FusionStats() for k in ("gps_hpos", "gps_vpos", "gps_vel", "baro", "mag")}
+
+    # -- inspection ------------------------------------------------------------------
+    @property
+    def initialised(self) -> bool:
+        return self.origin is not None
+
+    def nominal(self) -> NominalState:
+        return NominalState(tuple(self._p), tuple(self._v), self._q, tuple(self._bg),
+                            tuple(self._ba), tuple(self._bgps), self._bbaro)
+
+    # -- initialisation on the ground ------------------------------------------------
+    def _try_initialise(self, imu: ImuSample) -> None:
+        gps, mag, baro = self._last_gps, self._last_mag, self._last_baro
+        if gps is None or gps.fix_type < 3 or mag is None or baro is None:
+            return
+        if self._init_start_s is None:
+            self._init_start_s = imu.time_s
+        for i in range(3):
+            self._init_accel[i] += imu.accel_m_s2[i]
+        self._init_count += 1
+        if imu.time_s - self._init_start_s < self.config.init_time_s:
+            return
+        c = self.config
+        fx, fy, fz = (a / self._init_count for a in self._init_accel)
+        # At rest f = R' (0, 0, g) = g (-sin pitch, cos pitch sin roll, cos pitch cos roll)
+        roll = math.atan2(fy, fz)
+        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        level = euler_to_quat(roll, pitch, 0.0)
+        yaw, sigma_yaw = self._mag_yaw(level, mag)
+        self._q = euler_to_quat(roll, pitch, yaw)
+        self.origin = (gps.lat_deg, gps.lon_deg, gps.alt_m)
+        self._v = list(gps.velocity_enu_m_s)
+        # the fix is gps_delay_s older than its arrival: the vehicle has moved on since
+        age = imu.time_s - gps.time_s + c.gps_delay_s
+        self._p = [v * age for v in self._v]
+        self._bbaro = baro.altitude_m - gps.alt_m
+        self._time_s = imu.time_s
+        sh2, sv2 = self._gps_variance(gps)
+        share = c.gps_bias_share
+        var = np.concatenate((
+            (sh2, sh2, sv2), [c.gps_velocity_noise_m_s ** 2] * 3, [1e-6] * 3,
+            [c.gyro_bias_init_rad_s ** 2] * 3, [c.accel_bias_init_m_s2 ** 2] * 3,
+            (share * sh2, share * sh2, share * sv2), [c.baro_noise_m ** 2 + sv2]))
+        self.P = np.diag(var)
+        # The origin is this fix, so the position's error is minus the fix's error,
+        # of which the bias state holds the wandering part: they are anti-correlated.
+        for i, v in zip(range(3), (sh2, sh2, sv2)):
+            self.P[i, 15 + i] = self.P[15 + i, i] = -share * v
+        self._correlate_attitude_with_accel_bias((fx, fy, fz), sigma_yaw)
+        self._queue.clear()
+        self._history.clear()
+        self._record()
+        self._last_position_fusion_s = imu.time_s
+
+    def _correlate_attitude_with_accel_bias(self, f, sigma_yaw: float) -> None:
+        """The attitude's initial uncertainty, as it really is: the level taken from the
+        accelerometer absorbs its bias (theta x f = b_a, so theta = f x b_a / |f|^2),
+        and the heading taken from the magnetometer through that level absorbs the
+        tilt error (the bearing row h sees none of it). Independent priors would let
+        the first GPS fixes make the tilt look known while only tilt + bias is."""
+        fx, fy, fz = f
+        A = np.array(((0.0, -fz, fy), (fz, 0.0, -fx), (-fy, fx, 0.0))) / (fx * fx + fy * fy + fz * fz)
+        R = np.array(quat_to_rotation(self._q))
+        h = np.asarray(self._mag_bearing_row) @ R          # bearing row, body frame
+        yaw_axis = R[2]                                    # world up in body axes
+        G = A - np.outer(yaw_axis, h @ A) / (h @ yaw_axis)  # h G = 0
+        sigma_ba2 = self.config.accel_bias_init_m_s2 ** 2
+        self.P[TH_, TH_] += sigma_ba2 * (G @ G.T) + sigma_yaw ** 2 * np.outer(yaw_axis, yaw_axis)
+        self.P[TH_, BA_] = sigma_ba2 * G
+        self.P[BA_, TH_] = sigma_ba2 * G.T
+
+    def _gps_variance(self, fix: GpsFix) -> tuple[float, float]:
+        """Total horizontal and vertical position variance of a fix [m^2]."""
+        floor = self.config.gps_position_floor_m
+        return max(fix.eph_m, floor) ** 2, max(fix.epv_m, floor) ** 2
+
+    def _mag_yaw(self, q, mag: MagSample) -> tuple[float, float]:
+        """(yaw [rad, CCW from East] the field implies for q's tilt, its 1 sigma [rad]):
+        the heading at initialisation."""
+        (r00, r01, r02), (r10, r11, r12), _ = quat_to_rotation(q)
+        bx, by, bz = mag.field_gauss
+        mx = r00 * bx + r01 * by + r02 * bz
+        my = r10 * bx + r11 * by + r12 * bz
+        horizontal = math.hypot(mx, my)
+        field_angle = math.atan2(my, mx)   # where the field points now, from East
+        yaw = wrap_pi(self._north_angle - field_angle + quat_to_euler(q)[2])
+        sigma = max(self.config.mag_noise_gauss, 1e-4) / max(horizontal, 1e-3)
+        return yaw, sigma
+
+    # -- prediction ------------------------------------------------------------------
+    def predict(self, imu: ImuSample) -> None:
+        """Propagate with one IMU sample (from the previous sample's time to this one,
+        with the mean of the two: second-order accurate), then fuse at most one queued
+        measurement group, so that no single cycle pays for every sensor at once."""
+        prev, self._last_imu = self._last_imu, imu
+        if not self.initialised:
+            self._rates = self._filter_rates(imu.gyro_rad_s)
+            self._try_initialise(imu)
+            return
+        dt = imu.time_s - self._time_s
+        self._time_s = imu.time_s
+        bg, ba = self._bg, self._ba
+        g1, a1 = imu.gyro_rad_s, imu.accel_m_s2
+        self._rates = self._filter_rates((g1[0] - bg[0], g1[1] - bg[1], g1[2] - bg[2]))
+        if not 0.0 < dt < 0.1 or prev is None:
+            return
+        g0, a0 = prev.gyro_rad_s, prev.accel_m_s2
+        w = (0.5 * (g0[0] + g1[0]) - bg[0], 0.5 * (g0[1] + g1[1]) - bg[1],
+             0.5 * (g0[2] + g1[2]) - bg[2])
+        f = (0.5 * (a0[0] + a1[0]) - ba[0], 0.5 * (a0[1] + a1[1]) - ba[1],
+             0.5 * (a0[2] + a1[2]) - ba[2])
+        R = quat_to_rotation(quat_integrate(self._q, w, 0.5 * dt))  # mid-interval attitude
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        fx, fy, fz = f
+        ax = r00 * fx + r01 * fy + r02 * fz
+        ay = r10 * fx + r11 * fy + r12 * fz
+        az = r20 * fx + r21 * fy + r22 * fz - self.g
+        p, v = self._p, self._v
+        h = 0.5 * dt * dt
+        self._p = [p[0] + v[0] * dt + ax * h, p[1] + v[1] * dt + ay * h, p[2] + v[2] * dt + az * h]
+        self._v = [v[0] + ax * dt, v[1] + ay * dt, v[2] + az * dt]
+        self._q = quat_integrate(self._q, w, dt)
+        decay = self._decay(dt)
+        b = self._bgps
+        self._bgps = [b[0] * decay, b[1] * decay, b[2] * decay]  # Gauss-Markov mean
+        self._propagate_covariance(R, f, w, dt, decay)
+        self._last_force, self._last_rotation = f, R
+        self._record()
+        if self._queue:
+            fuse, args = self._queue.popleft()
+            fuse(*args)
+
+    def _filter_rates(self, rates):
+        return self._gyro_filter.apply(rates) if self._gyro_filter is not None else tuple(rates)
+
+    def _decay(self, dt: float) -> float:
+        if dt != self._decay_dt:
+            self._decay_dt = dt
+            self._decay_value = math.exp(-dt / self.config.gps_bias_time_constant_s)
+        return self._decay_value
+
+    def _propagate_covariance(self, R, f, w, dt: float, decay: float) -> None:
+        """P = F P F' + Q for the error dynamics (Sola eq. 269, first order in dt).
+
+        F's nonzero off-diagonal blocks are written entry by entry: on 3x3 blocks that
+        is cheaper than numpy's per-call cost.
+        """
+        F = self._F
+        fx, fy, fz = f
+        wx, wy, wz = w
+        for i in range(3):
+            ri0, ri1, ri2 = R[i]
+            F[i, 3 + i] = dt                       # dp/dv
+            # dv/dtheta = -R [f x] dt
+            F[3 + i, 6] = -dt * (ri1 * fz - ri2 * fy)
+            F[3 + i, 7] = -dt * (ri2 * fx - ri0 * fz)
+            F[3 + i, 8] = -dt * (ri0 * fy - ri1 * fx)
+            F[3 + i, 12], F[3 + i, 13], F[3 + i, 14] = -dt * ri0, -dt * ri1, -dt * ri2
+            F[6 + i, 9 + i] = -dt                  # dtheta/db_g
+            F[15 + i, 15 + i] = decay
+        # dtheta/dtheta = I - [w x] dt
+        F[6, 7], F[6, 8], F[7, 8] = dt * wz, -dt * wy, dt * wx
+        F[7, 6], F[8, 6], F[8, 7] = -dt * wz, dt * wy, -dt * wx
+        P = F @ self.P @ F.T
+        P.flat[::N_STATES + 1] += self._process_noise(dt, decay)
+        self.P = P
+
+    def _process_noise(self, dt: float, decay: float) -> np.ndarray:
+        """Diagonal of Q for a step dt (cached: dt and the receiver's accuracy rarely change)."""
+        gps = self._last_gps
+        key = (dt, gps.eph_m if gps else 0.0, gps.epv_m if gps else 0.0)
+        if key != self._q_key:
+            c = self.config
+            sh2, sv2 = self._gps_variance(gps) if gps is not None else (0.0, 0.0)
+            grow = c.gps_bias_share * (1.0 - decay * decay)
+            Q = self._Q
+            Q[3:6] = c.accel_noise_density ** 2 * dt
+            Q[6:9] = c.gyro_noise_density ** 2 * dt
+            Q[9:12] = c.gyro_bias_walk ** 2 * dt
+            Q[12:15] = c.accel_bias_walk ** 2 * dt
+            Q[15:18] = (grow * sh2, grow * sh2, grow * sv2)
+            Q[18] = c.baro_bias_walk ** 2 * dt
+            self._q_key = key
+        return self._Q
+
+    def _record(self) -> None:
+        c, p, v = self._correction, self._p, self._v
+        self._history.append((self._time_s, p[0] - c[0], p[1] - c[1], p[2] - c[2],
+                              v[0] - c[3], v[1] - c[4], v[2] - c[5]))
+
+    def _delayed(self, t_s: float):
+        """Buffered (position, velocity) nearest time t_s, shifted by later corrections."""
+        h = self._history
+        k = len(h) - 1 - int(round((self._time_s - t_s) * self.config.imu_rate_hz))
+        k = min(len(h) - 1, max(0, k))
+        while k > 0 and abs(h[k - 1][0] - t_s) < abs(h[k][0] - t_s):
+            k -= 1
+        while k < len(h) - 1 and abs(h[k + 1][0] - t_s) < abs(h[k][0] - t_s):
+            k += 1
+        e, c = h[k], self._correction
+        return ((e[1] + c[0], e[2] + c[1], e[3] + c[2]),
+                (e[4] + c[3], e[5] + c[4], e[6] + c[5]))
+
+    def _enqueue(self, fuse, *args) -> None:
+        if len(self._queue) == self._queue.maxlen:
+            self.dropped_measurements += 1   # the oldest goes: a backlog is stale anyway
+        self._queue.append((fuse, args))
+
+    # -- fusion machinery ----------------------------------------------------------------
+    def _innovation_variance(self, h, r: float) -> float:
+        """h P h' + r for a sparse row h = ((index, coefficient), ...)."""
+        item = self.P.item
+        return sum(ci * cj * item(i, j) for i, ci in h for j, cj in h) + r
+
+    def _fuse_scalar(self, h, y: float, r: float) -> float:
+        """One scalar update of the error state; returns y^2 / S (its NIS)."""
+        P, dx = self.P, self._dx
+        (i0, c0), *rest = h
+        Ph = P[:, i0] * c0
+        for i, ci in rest:
+            Ph += P[:, i] * ci
+        y -= sum(ci * dx.item(i) for i, ci in h)  # sequential: what earlier rows explained
+        s = sum(ci * Ph.item(i) for i, ci in h) + r
+        k = Ph / s
+        dx += k * y
+        P -= np.outer(k, Ph)
+        return y * y / s
+
+    def _fuse_group(self, name: str, rows, gate_sigma: float) -> bool:
+        """Gate on the prior covariance, then fuse rows of (h, y, r): all or none."""
+        stats = self.stats[name]
+        g2 = gate_sigma * gate_sigma
+        ratio = max(y * y / (g2 * self._innovation_variance(h, r)) for h, y, r in rows)
+        stats.last_test_ratio = ratio
+        if not ratio <= 1.0:        # also refuses NaN
+            stats.rejected += 1
+            return False
+        nis = 0.0
+        for h, y, r in rows:
+            nis += self._fuse_scalar(h, y, r)
+        stats.accepted += 1
+        stats.nis_sum += nis
+        stats.nis_dof += len(rows)
+        self._inject()
+        return True
+
+    def _inject(self) -> None:
+        """Fold the error estimate into the nominal state and zero it."""
+        dx = self._dx.tolist()
+        p, v, bg, ba, bgps, c = self._p, self._v, self._bg, self._ba, self._bgps, self._correction
+        for i in range(3):
+            p[i] += dx[i]
+            v[i] += dx[3 + i]
+            bg[i] += dx[9 + i]
+            ba[i] += dx[12 + i]
+            bgps[i] += dx[15 + i]
+            c[i] += dx[i]
+            c[3 + i] += dx[3 + i]
+        self._bbaro += dx[18]
+        self._q = quat_integrate(self._q, dx[6:9], 1.0)
+        self._dx[:] = 0.0
+        P = self.P
+        P += P.T      # symmetric again (rounding drifts it)
+        P *= 0.5
+
+    # -- measurements (queued; `predict` fuses them one group a cycle) ---------------------
+    def update_gps(self, fix: GpsFix) -> None:
+        """Queue a fix: position (with the bias states) and velocity, two groups."""
+        self._last_gps = fix
+        if not self.initialised or fix.fix_type < 3:
+            return
+        lat0, lon0, alt0 = self.origin
+        z = pymap3d.geodetic2enu(fix.lat_deg, fix.lon_deg, fix.alt_m, lat0, lon0, alt0)
+        t_meas = fix.time_s - self.config.gps_delay_s
+        self._enqueue(self._fuse_gps_position, tuple(map(float, z)), t_meas, fix)
+        self._enqueue(self._fuse_gps_velocity, t_meas, fix)
+
+    def _fuse_gps_position(self, z, t_meas: float, fix: GpsFix) -> None:
+        c = self.config
+        p_then, v_then = self._delayed(t_meas)
+        d = max(0.0, self._time_s - t_meas)
+        sh2, sv2 = self._gps_variance(fix)
+        white = 1.0 - c.gps_bias_share
+        rows = [(((i, 1.0), (3 + i, -d), (15 + i, 1.0)), z[i] - p_then[i] - self._bgps[i],
+                 white * (sh2 if i < 2 else sv2)) for i in range(3)]
+        t = self._time_s
+        if self._fuse_group("gps_hpos", rows[:2], c.gps_gate_sigma):
+            self._last_position_fusion_s, self._rejecting_since_s = t, None
+        else:
+            if self._rejecting_since_s is None:
+                self._rejecting_since_s = t
+            if t - self._rejecting_since_s >= c.gps_reset_timeout_s - 1e-9:
+                self._reset_horizontal(z, v_then, fix, sh2)
+        self._fuse_group("gps_vpos", rows[2:], c.gps_gate_sigma)
+
+    def _fuse_gps_velocity(self, t_meas: float, fix: GpsFix) -> None:
+        _, v_then = self._delayed(t_meas)
+        d = max(0.0, self._time_s - t_meas)
+        r = self.config.gps_velocity_noise_m_s ** 2
+        # dv(t - d) = dv + d (R [f x] dtheta + R db_a): the tilt and accelerometer-bias
+        # errors have been turning into velocity error since the fix was taken.
+        (fx, fy, fz), R = self._last_force, self._last_rotation
+        rows = []
+        for i in range(3):
+            ri0, ri1, ri2 = R[i]
+            h = ((3 + i, 1.0), (6, d * (ri1 * fz - ri2 * fy)), (7, d * (ri2 * fx - ri0 * fz)),
+                 (8, d * (ri0 * fy - ri1 * fx)), (12, d * ri0), (13, d * ri1), (14, d * ri2))
+            rows.append((h, fix.velocity_enu_m_s[i] - v_then[i], r))
+        self._fuse_group("gps_vel", rows, self.config.gps_gate_sigma)
+
+    def _reset_horizontal(self, z, v_then, fix: GpsFix, sh2: float) -> None:
+        """Jump to the GPS after it was refused too long (EKF2 does the same): the
+        estimate, not the receiver, is then the more likely to be wrong."""
+        for i in range(2):
+            self._correction[i] += z[i] - self._bgps[i] - self._p[i]
+            self._p[i] = z[i] - self._bgps[i]
+            self._v[i] = fix.velocity_enu_m_s[i]
+            self._correction[3 + i] += fix.velocity_enu_m_s[i] - v_then[i]
+        for i in (0, 1, 3, 4):
+            self.P[i, :] = self.P[:, i] = 0.0
+        self.P[0, 0] = self.P[1, 1] = sh2
+        self.P[3, 3] = self.P[4, 4] = self.config.gps_velocity_noise_m_s ** 2
+        self.gps_resets += 1
+        self._rejecting_since_s = None
+        self._last_position_fusion_s = self._time_s
+
+    def update_baro(self, sample: BaroSample) -> None:
+        """Queue a barometric altitude: origin altitude + p_z + baro bias."""
+        self._last_baro = sample
+        if self.initialised:
+            self._enqueue(self._fuse_baro, sample)
+
+    def _fuse_baro(self, sample: BaroSample) -> None:
+        p_then, _ = self._delayed(sample.time_s)
+        y = sample.altitude_m - self.origin[2] - p_then[2] - self._bbaro
+        self._fuse_group("baro", [(((2, 1.0), (BBARO_, 1.0)), y, self.config.baro_noise_m ** 2)],
+                         self.config.baro_gate_sigma)
+
+    def update_mag(self, sample: MagSample) -> None:
+        """Queue a magnetometer sample (fused as heading, tilt from the estimate)."""
+        self._last_mag = sample
+        if self.initialised:
+            self._enqueue(self._fuse_mag, sample)
+
+    def _fuse_mag(self, sample: MagSample) -> None:
+        """The field's bearing in the world, with the estimated attitude, should be the
+        site's magnetic north: innovation N - bearing; H = d bearing / d theta."""
+        R = quat_to_rotation(self._q)
+        (r00, r01, r02), (r10, r11, r12), _ = R
+        bx, by, bz = sample.field_gauss
+        mx = r00 * bx + r01 * by + r02 * bz
+        my = r10 * bx + r11 * by + r12 * bz
+        n = mx * mx + my * my
+        if n < 1e-8:     # no horizontal field (near a magnetic pole): no heading
+            return
+        # A world rotation phi turns the field by phi x m, its bearing by
+        # phi_z - (phi_x mx + phi_y my) mz / n; phi = R theta for a body error theta.
+        # With the site's field in place of the measured one (whose noise would
+        # otherwise correlate gain and innovation, a slow drift of roll and pitch).
+        hw = self._mag_bearing_row
+        h = tuple((6 + j, hw[0] * R[0][j] + hw[1] * R[1][j] + hw[2] * R[2][j]) for j in range(3))
+        y = wrap_pi(self._north_angle - math.atan2(my, mx))
+        sigma = max(self.config.mag_noise_gauss, 1e-4) / math.sqrt(n)
+        self._fuse_group("mag", [(h, y, sigma * sigma)], self.config.mag_gate_sigma)
+
+    # -- output --------------------------------------------------------------------------
+    def estimate(self) -> StateEstimate:
+        t = self._time_s if self._time_s is not None else 0.0
+        euler = quat_to_euler(self._q)
+        if not self.initialised:
+            return StateEstimate(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self._q, euler,
+                                 self._rates, False)
+        gps = self._last_gps
+        healthy = (gps is not None and t - gps.time_s < GPS_TIMEOUT_S
+                   and t - self._last_position_fusion_s < self.config.gps_reset_timeout_s
+                   and all(math.isfinite(a) for a in (*self._p, *self._v)))
+        return StateEstimate(t, tuple(self._p), tuple(self._v), self._q, euler, self._rates,
+                             healthy)

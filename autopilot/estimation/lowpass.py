@@ -1,0 +1,58 @@
+# lowpass.py - second-order Butterworth low-pass on 3-vectors, one sample at a time
+"""The filter PX4 puts on the gyro before its rate controller (IMU_GYRO_CUTOFF).
+
+The LQR's rate columns multiply the gyro's white noise straight into the torques;
+a 2nd-order Butterworth at a cutoff well above the closed loop's bandwidth takes
+most of that noise out for a few milliseconds of delay. Coefficients come from
+scipy.signal.butter; the per-sample recursion is plain floats (one call per IMU
+sample, where numpy's per-call cost would dominate).
+"""
+from __future__ import annotations
+
+from scipy.signal import butter
+
+__all__ = ["LowPass2p"]
+
+
+class LowPass2p:
+    """Butterworth low-pass of order 2 on three channels (direct form II transposed).
+
+    Parameters
+    ----------
+    sample_rate_hz : float
+        Rate of the samples fed to `apply` [Hz].
+    cutoff_hz : float
+        -3 dB frequency [Hz], below the Nyquist frequency.
+    """
+
+    __slots__ = ("b", "a", "_z1", "_z2", "_primed")
+
+    def __init__(self, sample_rate_hz: float, cutoff_hz: float):
+        if not 0.0 < cutoff_hz < 0.5 * sample_rate_hz:
+            raise ValueError(f"cutoff {cutoff_hz} Hz must be in (0, {0.5 * sample_rate_hz}) Hz")
+        b, a = butter(2, cutoff_hz, fs=sample_rate_hz)
+        self.b = tuple(float(v) for v in b)
+        self.a = tuple(float(v) for v in a)   # a[0] == 1
+        self._z1 = [0.0, 0.0, 0.0]
+        self._z2 = [0.0, 0.0, 0.0]
+        self._primed = False
+
+    def apply(self, x) -> tuple[float, float, float]:
+        """Filter one sample; the first sample sets the state as if held forever."""
+        b0, b1, b2 = self.b
+        _, a1, a2 = self.a
+        z1, z2 = self._z1, self._z2
+        if not self._primed:
+            # Steady state for a constant input u: y = u, z1 = u - b0 u, z2 = b2 u - a2 u.
+            for i in range(3):
+                z1[i] = (1.0 - b0) * x[i]
+                z2[i] = (b2 - a2) * x[i]
+            self._primed = True
+        out = []
+        for i in range(3):
+            xi = x[i]
+            y = b0 * xi + z1[i]
+            z1[i] = b1 * xi - a1 * y + z2[i]
+            z2[i] = b2 * xi - a2 * y
+            out.append(y)
+        return out[0], out[1], out[2]

@@ -1,0 +1,294 @@
+"""Error-state EKF: its Jacobians against numbers, its behaviour on hand-made samples,
+and its statistics on the simulator's sensor models (Monte Carlo over seeds)."""
+import math
+from dataclasses import replace
+
+import numpy as np
+import pymap3d
+import pytest
+from scipy.stats import chi2
+
+import still_samples
+from autopilot.estimation.ekf import N_STATES, Ekf, load_ekf_config
+from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
+from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_rotation
+from experiments.sensor_flight import fly_with_sensors, true_imu_bias_flu
+from still_samples import ALT0, G, LAT0, LON0
+
+CFG = load_ekf_config()
+
+
+def at_rest(est, seconds, *args, **kw):
+    return still_samples.at_rest(est, seconds, *args, declination_deg=CFG.mag_declination_deg,
+                                 **kw)
+
+
+def attitude_error(q_est, q_true):
+    """Body rotation vector theta with q_true = q_est (x) exp(theta) [rad]."""
+    w0, x0, y0, z0 = q_est
+    a, b, c, d = w0, -x0, -y0, -z0
+    e, f, g, h = q_true
+    w = a * e - b * f - c * g - d * h
+    v = np.array((a * f + b * e + c * h - d * g, a * g - b * h + c * e + d * f,
+                  a * h + b * g - c * f + d * e))
+    return 2.0 * v * math.copysign(1.0, w)
+
+
+# ------------------------------------------------------------------ hand-made samples
+def test_initialises_level_and_heading_then_reports_healthy():
+    # GIVEN a vehicle resting with 5 deg roll, -3 deg pitch, facing 30 deg (CCW from East)
+    est = Ekf(CFG, G)
+    angles = [math.radians(a) for a in (5.0, -3.0, 30.0)]
+    at_rest(est, 0.2, *angles)
+    assert not est.initialised and not est.estimate().healthy
+    at_rest(est, 1.0, *angles, t0=0.2)
+    e = est.estimate()
+    # THEN after init_time_s it knows its attitude, and its origin is the GPS fix
+    assert e.healthy
+    assert [math.degrees(a) for a in e.euler_rad] == pytest.approx([5, -3, 30], abs=0.05)
+    assert est.origin == (LAT0, LON0, ALT0)
+    assert e.position_m == pytest.approx((0, 0, 0), abs=1e-3)
+
+
+def test_without_gps_the_estimate_turns_unhealthy_after_a_second():
+    est = Ekf(CFG, G)
+    t = at_rest(est, 1.0)
+    for k in range(300):   # 1.2 s of IMU only
+        est.predict(ImuSample(t + k / 250, (0.0, 0.0, G), (0.0, 0.0, 0.0)))
+        if k == 200:
+            assert est.estimate().healthy       # 0.8 s: still fine
+    assert not est.estimate().healthy
+
+
+def _filter_in_motion():
+    est = Ekf(CFG, 9.81)
+    est.origin = (LAT0, LON0, ALT0)
+    est._time_s = 0.0
+    est._q = euler_to_quat(0.2, -0.1, 0.8)
+    est._p, est._v = [3.0, 4.0, 5.0], [1.0, -2.0, 0.5]
+    est._bg, est._ba = [0.01, -0.02, 0.005], [0.1, -0.2, 0.05]
+    est._last_imu = ImuSample(0.0, (0.5, -0.3, 9.9), (0.3, -0.2, 0.4))
+    est._record()
+    return est
+
+
+def test_error_propagation_matrix_matches_the_nonlinear_prediction():
+    # GIVEN a moving, rotating filter and one IMU step, WHEN each error state is nudged
+    # by 1e-6 before the step, THEN the nudge after it is the matching column of F.
+    imu = ImuSample(0.004, (0.6, -0.2, 9.7), (0.35, -0.25, 0.3))
+    base = _filter_in_motion()
+    base.predict(imu)
+    F = base._F
+    s0 = base.nominal()
+    eps = 1e-6
+    for j in range(15):
+        est = _filter_in_motion()
+        est._dx = np.zeros(N_STATES)
+        est._dx[j] = eps
+        est._inject()
+        est.predict(imu)
+        s = est.nominal()
+        column = np.concatenate((
+            np.subtract(s.position_m, s0.position_m), np.subtract(s.velocity_m_s, s0.velocity_m_s),
+            attitude_error(s0.quaternion, s.quaternion),
+            np.subtract(s.gyro_bias_rad_s, s0.gyro_bias_rad_s),
+            np.subtract(s.accel_bias_m_s2, s0.accel_bias_m_s2))) / eps
+        # first order in dt: the dt^2 terms (7.8e-5 for g) are left out of F
+        assert column == pytest.approx(F[:15, j], abs=2e-4), f"column {j}"
+
+
+def test_heading_row_is_the_derivative_of_the_field_bearing():
+    # The magnetometer's bearing in the world, for the site's field seen at attitude q,
+    # moves with a body rotation theta as the fused row h says.
+    est = Ekf(CFG, G)
+    q = euler_to_quat(0.1, -0.2, 0.7)
+    dec, dip = math.radians(CFG.mag_declination_deg), math.radians(CFG.mag_inclination_deg)
+    north = math.pi / 2 - dec
+    world = np.array((math.cos(dip) * math.cos(north), math.cos(dip) * math.sin(north),
+                      -math.sin(dip)))
+    body = np.array(quat_to_rotation(q)).T @ world
+
+    def bearing(q_est):
+        m = np.array(quat_to_rotation(q_est)) @ body
+        return math.atan2(m[1], m[0])
+
+    h = np.asarray(est._mag_bearing_row) @ np.array(quat_to_rotation(q))
+    eps = 1e-6
+    numeric = [(bearing(quat_integrate(q, tuple(eps * np.eye(3)[j]), 1.0)) - bearing(q)) / eps
+               for j in range(3)]
+    assert h == pytest.approx(numeric, abs=1e-5)
+
+
+def _cruise(est, seconds, speed_east_m_s, delay_s):
+    """Constant velocity east with exact IMU, fixes `delay_s` old (10 Hz)."""
+    for k in range(round(seconds * 250)):
+        t = k / 250
+        est.predict(ImuSample(t, (0.0, 0.0, G), (0.0, 0.0, 0.0)))
+        if k % 25 == 0:
+            east = speed_east_m_s * max(0.0, t - delay_s)
+            lat, lon, alt = pymap3d.enu2geodetic(east, 0.0, 0.0, LAT0, LON0, ALT0)
+            est.update_gps(GpsFix(t, float(lat), float(lon), float(alt),
+                                  (speed_east_m_s, 0.0, 0.0), 0.01, 0.01, 3, 10))
+        if k % 5 == 0:
+            est.update_baro(BaroSample(t, ALT0, 955.0))
+            est.update_mag(MagSample(
+                t, still_samples.field_body(0.0, 0.0, 0.0, CFG.mag_declination_deg)))
+    return speed_east_m_s * (seconds - 1 / 250)
+
+
+@pytest.mark.parametrize("compensated", [True, False])
+def test_gps_latency_is_compensated_by_the_state_buffer(compensated):
+    # GIVEN fixes 0.1 s old while cruising east at 2 m/s
+    cfg = CFG if compensated else replace(CFG, gps_delay_s=0.0)
+    est = Ekf(cfg, G)
+    true_east = _cruise(est, 8.0, 2.0, delay_s=0.1)
+    origin_east = pymap3d.geodetic2enu(*est.origin, LAT0, LON0, ALT0)[0]
+    lag = true_east - origin_east - est.estimate().position_m[0]
+    # THEN the compensated filter is where the vehicle is; the uncompensated one trails
+    # by speed x delay = 0.2 m
+    if compensated:
+        assert abs(lag) < 0.002
+    else:
+        assert lag == pytest.approx(0.2, abs=0.005)
+
+
+def test_a_backlog_of_measurements_is_fused_one_group_per_cycle():
+    est = Ekf(CFG, G)
+    t = at_rest(est, 1.0)
+    for k in range(10):                     # drain what at_rest queued
+        t += 0.004
+        est.predict(ImuSample(t, (0.0, 0.0, G), (0.0, 0.0, 0.0)))
+    before = sum(s.accepted for s in est.stats.values())
+    fix = GpsFix(t, LAT0, LON0, ALT0, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10)
+    est.update_gps(fix)                     # two groups: position, velocity
+    est.update_baro(BaroSample(t, ALT0, 955.0))
+    # THEN the next cycle fuses the GPS position (horizontal and vertical groups), the
+    # one after the velocity, the third the barometer
+    for k, fused in enumerate((2, 3, 4)):
+        est.predict(ImuSample(t + 0.004 * (k + 1), (0.0, 0.0, G), (0.0, 0.0, 0.0)))
+        assert sum(s.accepted for s in est.stats.values()) == before + fused
+
+
+# ------------------------------------------------------------------ the simulator's sensors
+def _true_local_position(sim, est):
+    home = sim.suite.config.home
+    offset = pymap3d.geodetic2enu(home.lat_deg, home.lon_deg, home.alt_m, *est.origin)
+    return np.asarray(sim.x[0:3]) + np.asarray(offset)
+
+
+def test_biases_converge_while_resting_on_the_ground():
+    # GIVEN the gps profile's IMU (turn-on bias 0.5 deg/s, 20 mg), 60 s on the ground
+    _, est, sim = fly_with_sensors("gps", seed=3, ground_s=1e9, duration_s=60.0)
+    n = est.nominal()
+    accel_bias, gyro_bias = true_imu_bias_flu(sim)
+    sigma = np.sqrt(np.diag(est.P))
+    gyro_error = np.abs(np.asarray(n.gyro_bias_rad_s) - gyro_bias)
+    # THEN the gyro bias is known to a small part of its turn-on spread (0.0087 rad/s),
+    # within the filter's own 3 sigma, and so is the vertical accelerometer bias
+    assert np.all(gyro_error < 0.1 * CFG.gyro_bias_init_rad_s), gyro_error
+    assert np.all(gyro_error < 3.0 * sigma[9:12])
+    assert np.all(sigma[9:12] < 0.1 * CFG.gyro_bias_init_rad_s)
+    assert abs(n.accel_bias_m_s2[2] - accel_bias[2]) < 0.02 < 0.1 * CFG.accel_bias_init_m_s2
+    # while the horizontal accelerometer bias cannot be told from a tilt at rest: its
+    # sigma stays near the prior (and the error inside it)
+    assert np.all(sigma[12:14] > 0.5 * CFG.accel_bias_init_m_s2)
+    assert np.all(np.abs(np.asarray(n.accel_bias_m_s2[:2]) - accel_bias[:2]) < 3 * sigma[12:14])
+
+
+MONTE_CARLO_RUNS = 6
+MONTE_CARLO_S = 25.0        # 5 s on the ground, takeoff, the line to the circle
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """NEES samples (every 0.5 s from 2 s) and the fusion statistics of each run; the
+    LQR flies on the true state so that every seed flies the same path."""
+    runs = []
+    for seed in range(MONTE_CARLO_RUNS):
+        nees = []
+
+        def observer(t, sim, est):
+            if round(t * 250) % 125 or t < 2.0 or not est.initialised:
+                return
+            n = est.nominal()
+            accel_bias, gyro_bias = true_imu_bias_flu(sim)
+            e = np.concatenate((
+                _true_local_position(sim, est) - n.position_m,
+                np.asarray(sim.x[3:6]) - n.velocity_m_s,
+                attitude_error(n.quaternion, sim.x[6:10]),
+                gyro_bias - n.gyro_bias_rad_s, accel_bias - n.accel_bias_m_s2))
+            nees.append(float(e @ np.linalg.solve(est.P[:15, :15], e)))
+
+        _, est, _ = fly_with_sensors("gps", seed, duration_s=MONTE_CARLO_S,
+                                     control_on_truth=True, observer=observer)
+        runs.append((np.array(nees), est.stats))
+    return runs
+
+
+def test_average_nees_is_inside_its_chi_square_bounds(monte_carlo):
+    # 15 states (position, velocity, attitude, both IMU biases); the time average of
+    # the run-averaged NEES against the 99 % interval of one run-average.
+    nees = np.array([r[0] for r in monte_carlo]).mean(axis=0)
+    n = len(monte_carlo)
+    lo, hi = chi2.ppf([0.005, 0.995], 15 * n) / n
+    assert lo < nees.mean() < hi, (nees.mean(), lo, hi)
+
+
+@pytest.mark.parametrize("group", ["gps_hpos", "gps_vpos", "gps_vel", "baro", "mag"])
+def test_average_nis_is_inside_its_chi_square_bounds(monte_carlo, group):
+    # Every accepted fusion of the group in every run: the summed NIS is chi-square
+    # with their total degrees of freedom (99 % interval).
+    total = sum(r[1][group].nis_sum for r in monte_carlo)
+    dof = sum(r[1][group].nis_dof for r in monte_carlo)
+    lo, hi = chi2.ppf([0.005, 0.995], dof)
+    assert dof > 100 and lo < total < hi, (total / dof, lo / dof, hi / dof)
+
+
+def _glitch(start_s, length_s, north_m=20.0):
+    dlat = north_m / 111_200.0
+
+    def fix_filter(fix):
+        if start_s <= fix.time_s < start_s + length_s:
+            return replace(fix, lat_deg=fix.lat_deg + dlat)
+        return fix
+    return fix_filter
+
+
+def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound():
+    # GIVEN the gps profile hovering then flying, WHEN every fix jumps 20 m north for 1 s
+    worst = []
+
+    def observer(t, sim, est):
+        if est.initialised and t >= 10.0:
+            err = est.nominal().position_m[1] - _true_local_position(sim, est)[1]
+            worst.append(abs(err) / math.sqrt(est.P[1, 1]))
+
+    _, est, _ = fly_with_sensors("gps", seed=1, duration_s=25.0, control_on_truth=True,
+                                 observer=observer, gps_filter=_glitch(15.0, 1.0))
+    # THEN exactly the 10 glitched fixes are refused, nothing is reset, and the north
+    # error stays inside 3 sigma throughout
+    assert est.stats["gps_hpos"].rejected == 10
+    assert est.gps_resets == 0
+    assert max(worst) < 3.0
+    assert est.estimate().healthy
+
+
+def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout():
+    # GIVEN a jump that does not end, THEN after gps_reset_timeout_s of refusals the
+    # filter resets to the GPS once, and is healthy again on the new position.
+    _, est, _ = fly_with_sensors("gps", seed=1, duration_s=25.0, control_on_truth=True,
+                                 gps_filter=_glitch(12.0, 1e9))
+    assert est.gps_resets == 1
+    # refused from the first jumped fix to the one 5 s later (10 Hz): 51, then taken
+    assert est.stats["gps_hpos"].rejected == round(CFG.gps_reset_timeout_s * 10) + 1
+    assert est.estimate().healthy
+    assert est.nominal().position_m[1] > 15.0
+
+
+def test_the_same_seed_gives_the_same_estimates():
+    a = fly_with_sensors("gps", seed=5, duration_s=12.0)[0]
+    b = fly_with_sensors("gps", seed=5, duration_s=12.0)[0]
+    c = fly_with_sensors("gps", seed=6, duration_s=12.0)[0]
+    assert np.array_equal(a.est_position_m, b.est_position_m)
+    assert np.array_equal(a.est_quaternion, b.est_quaternion)
+    assert not np.array_equal(a.est_position_m, c.est_position_m)
