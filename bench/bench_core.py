@@ -8,6 +8,10 @@ absolute time means little) and writes them to a JSON file:
   mixer_us              inverse mixer with desaturation check
   setpoint_us           trajectory flat outputs + flatness feedforward
   control_cycle_us      setpoint + law + mixer, what one 250 Hz control step costs
+  ekf_predict_us        one EKF prediction (nominal state + 19x19 covariance), no fusion
+  ekf_fuse_*_us         one fusion of a queued group: GPS position (3 rows, with the
+                        delay buffer), GPS velocity (3), barometer (1), heading (1);
+                        a cycle pays for a prediction and at most one of these
   inprocess_real_time_factor  simulated / wall time of a 60 s flight, 1 kHz physics,
                         250 Hz control (the ceiling for the MAVLink lockstep figure)
 
@@ -32,6 +36,8 @@ from autopilot.vehicle.params import load_vehicle
 from bench.output import publish
 from experiments.inprocess import fly, paper_state
 from experiments.reproduce_paper import quadpilot_trajectory
+from experiments.sensor_flight import fly_with_sensors
+from autopilot.messages import ImuSample
 from sitl.dynamics import PlantConstants, hover_state, rk4_step
 from sitl.motors import MotorModel
 
@@ -78,6 +84,7 @@ def run() -> dict:
         "setpoint_us": median_us(setpoint, 5000),
         "control_cycle_us": median_us(cycle, 5000),
     }
+    figures.update(ekf_figures())
     flight_s, walls = 60.0, []
     for _ in range(3):
         t0 = time.perf_counter()
@@ -91,6 +98,30 @@ def run() -> dict:
     figures["machine"] = {"python": platform.python_version(), "processor": platform.machine(),
                           "numpy": np.__version__}
     return figures
+
+
+def ekf_figures() -> dict:
+    """Costs of the EKF's steps, on a filter 8 s into a gps-profile flight."""
+    _, est, _ = fly_with_sensors("gps", seed=0, duration_s=8.0)
+    est._queue.clear()
+    imu = est._last_imu
+    clock = [imu.time_s]
+
+    def predict():
+        clock[0] += 0.004
+        est.predict(ImuSample(clock[0], imu.accel_m_s2, imu.gyro_rad_s))
+
+    fix = est._last_gps
+    z = (0.1, -0.2, 0.05)
+    return {
+        "ekf_predict_us": median_us(predict, 2000),
+        "ekf_fuse_gps_position_us": median_us(
+            lambda: est._fuse_gps_position(z, clock[0] - 0.1, fix), 1000),
+        "ekf_fuse_gps_velocity_us": median_us(
+            lambda: est._fuse_gps_velocity(clock[0] - 0.1, fix), 1000),
+        "ekf_fuse_baro_us": median_us(lambda: est._fuse_baro(est._last_baro), 1000),
+        "ekf_fuse_mag_us": median_us(lambda: est._fuse_mag(est._last_mag), 1000),
+    }
 
 
 def main(argv=None) -> int:

@@ -465,8 +465,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     how.add_argument("--spawn", action="store_true",
                      help="start the simulator and the autopilot here (the default)")
     p.add_argument("--laps", type=int, default=3, help="turns of the circle (default 3)")
-    p.add_argument("--sensors", choices=SENSORS, default="perfect",
-                   help="the simulator's sensor set (--spawn; default perfect)")
+    p.add_argument("--sensors", choices=SENSORS, default="rtk",
+                   help="the simulator's sensor set (--spawn; default rtk)")
     p.add_argument("--seed", type=int, default=0, help="the simulator's seed (--spawn; default 0)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<UTC time>/)")
     p.add_argument("--mission", type=Path, default=DEFAULT_MISSION,

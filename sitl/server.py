@@ -52,9 +52,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.config import CONFIG_DIR
-from autopilot.vehicle.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from autopilot.vehicle.frames import (enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd,
+                                      quat_to_rotation)
 from autopilot.vehicle.params import VehicleParams, load_vehicle
-from sitl.dynamics import PlantConstants, hover_state, rk4_step, specific_force_body
+from sitl.dynamics import (GROUND_Z_M, PlantConstants, hover_state, rk4_step,
+                           specific_force_body)
 from sitl.geodesy import GeodeticTrack
 from sitl.motors import MotorModel
 from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
@@ -161,6 +163,7 @@ class Simulation:
         self.omega: list[float] = [0.0, 0.0, 0.0, 0.0]
         self.omega_cmd: list[float] = [0.0, 0.0, 0.0, 0.0]
         self.armed = False
+        self._impact_m_s = None    # velocity the ground removed in the last frame [m/s]
         self.frame = 0
         self._truth_frame = -1
         self.geodetic = (sensors.home.lat_deg, sensors.home.lon_deg, sensors.home.alt_m)
@@ -192,6 +195,8 @@ class Simulation:
         w = self.omega
         rotor_ratio = (w[0] + w[1] + w[2] + w[3]) / (4.0 * self.omega_max)
         force_flu = specific_force_body(x, self.omega, self.consts)
+        if self._impact_m_s is not None:
+            force_flu = self._with_impact(force_flu)
         q_flu = (x[6], x[7], x[8], x[9])
         rates_flu = (x[10], x[11], x[12])
         self._truth_inputs = (t_us, geo, force_flu, rates_flu)
@@ -251,11 +256,31 @@ class Simulation:
         """Command the rotors to 0 (disarmed) until the next `command`."""
         self.omega_cmd, self.armed = [0.0, 0.0, 0.0, 0.0], False
 
+    def _with_impact(self, force_flu):
+        """Add the last frame's touchdown to this frame's accelerometer reading.
+
+        The plant stops a touching-down vehicle within one step (inelastic contact);
+        an accelerometer feels that as a short spike, the velocity change over its
+        sample period. Without it the IMU would say the vehicle is still sinking.
+        """
+        q = self.x[6:10]
+        dv_body = quat_to_rotation((q[0], -q[1], -q[2], -q[3]))
+        ve, vn, vu = self._impact_m_s
+        k = 1.0 / (FRAME_US * 1e-6)
+        self._impact_m_s = None
+        return tuple(f + k * (r[0] * ve + r[1] * vn + r[2] * vu)
+                     for f, r in zip(force_flu, dv_body))
+
     def advance(self) -> None:
         """Integrate one frame (4 RK4 steps of 1 ms) with the command held."""
         x, w, cmd, c, m = self.x, self.omega, self.omega_cmd, self.consts, self.motors
         for _ in range(PHYSICS_STEPS):
+            airborne = x[2] > GROUND_Z_M or x[5] != 0.0
+            v_before = x[3:6]
             x, w = rk4_step(x, w, cmd, PHYSICS_DT_S, c, m)
+            if airborne and x[2] == GROUND_Z_M and x[3] == x[4] == x[5] == 0.0:
+                # touchdown: the ground took the velocity away (see _with_impact)
+                self._impact_m_s = tuple(-v for v in v_before)
         self.x, self.omega = x, w
         self.frame += 1
 

@@ -44,6 +44,8 @@ from autopilot.links.mavlink import mavutil
 # (They differed run to run because the arming landed on a different frame each time;
 # since fly_circle holds the clock for the setup they are the same every run, but the
 # bounds stay as measured: another machine, config or estimator moves them.)
+# Those were flown on the complementary filter; on the EKF (this bound's estimator since
+# issue 4) one flight gives 2.60 / 6.21 / 2.27 / 0.17 / 2.64 mm, inside the same bounds.
 # Bound = 3 x the worst.
 RMS_XYZ_MAX_M = 3 * 0.00374
 MAX_ERROR_MAX_M = 3 * 0.00644
@@ -153,7 +155,7 @@ def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
     cyc = r["autopilot_cycle_us"]
     assert 0 < cyc["p50"] <= cyc["p99"] <= cyc["max"]
     assert (r["controller"]["name"], r["estimator"], r["seed"], r["sensors"], r["laps"]) == (
-        "lqr", "complementary", 0, "perfect", 1)
+        "lqr", "ekf", 0, "perfect", 1)
     # AND the flight was held for its setup (fly_circle's default): reproducible
     assert (r["deterministic"], r["hold_disarmed_after_s"]) == (True, 3.0)
 
@@ -289,7 +291,7 @@ SHORT_MISSION = [Item(M.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 3.0),
                  Item(M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_FRAME_MISSION, p1=1.0, p2=2.0, p3=-1.0),
                  Item(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_LOCAL_NED, 4.0, 5.0, -3.0),
                  Item(M.MAV_CMD_NAV_LAND, REL, 0, 0, 0.0)]
-ARM_AT_S, END_AT_S = 2.0, 30.0
+ARM_AT_S, END_AT_S = 2.0, 33.0
 
 
 def _gated_flight(tmp_path: Path, name: str, chatter: bool) -> dict:

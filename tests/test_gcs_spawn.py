@@ -179,7 +179,7 @@ def test_help_works(module):
 def test_fly_circle_defaults_and_arguments(tmp_path):
     args = fly_circle.parse_args([])
     assert args.spawn and args.connect is None
-    assert (args.laps, args.sensors, args.seed) == (3, "perfect", 0)
+    assert (args.laps, args.sensors, args.seed) == (3, "rtk", 0)
     assert args.mission == PROJECT / "config" / "missions" / "circle.waypoints"
     assert args.out.parent == Path("runs") and args.out.name.endswith("Z")
     args = fly_circle.parse_args(["--connect", "udpin:0.0.0.0:14541", "--laps", "2", "--sensors",

@@ -372,7 +372,8 @@ def test_shipped_profiles_load_with_the_issues_figures():
     assert set(dataclasses.astuple(p.imu)) == {0.0}
     assert (p.mag.noise_gauss, p.baro.noise_m, p.baro.drift_m) == (0.0,) * 3
     assert (p.gps.horizontal_noise_m, p.gps.vertical_noise_m, p.gps.horizontal_bias_m,
-            p.gps.vertical_bias_m, p.gps.velocity_noise_m_s, p.gps.latency_s) == (0.0,) * 6
+            p.gps.vertical_bias_m, p.gps.velocity_noise_m_s) == (0.0,) * 5
+    assert p.gps.latency_s == 0.1     # exact values, but a receiver's latency
     for cfg in (NOISY, RTK):
         i = cfg.profile.imu
         assert (i.accel_noise_density, i.accel_turn_on_bias_m_s2, i.accel_random_walk,
@@ -382,10 +383,11 @@ def test_shipped_profiles_load_with_the_issues_figures():
     g = NOISY.profile.gps
     assert (g.horizontal_noise_m, g.vertical_noise_m, g.horizontal_bias_m, g.vertical_bias_m,
             g.bias_time_constant_s, g.velocity_noise_m_s, g.latency_s) == (
-        0.3, 0.5, 0.5, 0.8, 100.0, 0.1, 0.05)
+        0.3, 0.5, 0.5, 0.8, 100.0, 0.1, 0.1)
     r = RTK.profile.gps
-    assert (r.horizontal_noise_m, r.vertical_noise_m, r.horizontal_bias_m, r.velocity_noise_m_s,
-            r.latency_s) == (0.02, 0.03, 0.01, 0.05, 0.05)
+    assert (r.horizontal_noise_m, r.vertical_noise_m, r.horizontal_bias_m, r.vertical_bias_m,
+            r.velocity_noise_m_s, r.latency_s) == (0.012, 0.018, 0.018, 0.027, 0.05, 0.1)
+    assert r.eph_m == pytest.approx(0.0216, abs=1e-4)     # the issue's ~2 cm
     assert PERFECT.home == Home(47.397742, 8.545594, 488.0)
 
 
@@ -407,11 +409,11 @@ def test_shipped_profiles_load_with_the_issues_figures():
      r"'profiles.gps.gps.horizontal_bias_m' = -0.5 is outside"),
     ("perfect", "bias_time_constant_s = 100.0", "bias_time_constant_s = 0",
      r"'profiles.perfect.gps.bias_time_constant_s' = 0.0 is outside \(0.0"),
-    ("gps", "latency_s = 0.05", "latency_s = 0.6",
+    ("gps", "latency_s = 0.1                  # [s] PX4", "latency_s = 0.6 # PX4",
      r"'profiles.gps.gps.latency_s' = 0.6 is outside \[0.0, 0.5\]"),
-    ("rtk", "vertical_bias_m = 0.015", 'vertical_bias_m = "1 cm"',
+    ("rtk", "vertical_bias_m = 0.027", 'vertical_bias_m = "1 cm"',
      r"'profiles.rtk.gps.vertical_bias_m' must be a number"),
-    ("gps", "latency_s = 0.05", "latency = 0.05",
+    ("gps", "latency_s = 0.1                  # [s] PX4", "latency = 0.1 # PX4",
      r"missing key 'profiles.gps.gps.latency_s'"),
     ("perfect", "lat_deg = 47.397742", "lat_deg = 95.0", r"'home.lat_deg' = 95.0 is outside"),
     ("perfect", "inclination_deg = 63.52", "inclination_deg = 120.0",
@@ -489,8 +491,8 @@ def test_gps_reports_the_true_state_latency_s_ago(latency_s, frames):
 
 
 def test_gps_latency_between_frames_interpolates_linearly():
-    # GIVEN the rtk profile's latency, 50 ms = 12.5 frames, and no noise
-    suite = SensorSuite(_with_gps(PERFECT, latency_s=RTK.profile.gps.latency_s), _rng())
+    # GIVEN a latency of 50 ms = 12.5 frames, and no noise
+    suite = SensorSuite(_with_gps(PERFECT, latency_s=0.05), _rng())
     track = GeodeticTrack(PERFECT.home)
     for k in range(40):
         suite.record_truth(*_moving_truth(k))
@@ -569,8 +571,8 @@ def test_same_seed_gives_byte_identical_sensor_output(config):
 
 
 def test_perfect_suite_reports_the_truth_exactly():
-    # GIVEN the perfect suite and a moving vehicle
-    out = _run_suite(PERFECT, 0, frames=60)
+    # GIVEN the perfect suite without its latency, and a moving vehicle
+    out = _run_suite(_with_gps(PERFECT, latency_s=0.0), 0, frames=60)
     # THEN each GPS fix is the frame's truth, and the IMU exactly the specific force/rates
     fixes = [row for row in out if len(row) == 9]
     for k, row in zip((0, 25, 50), fixes):
