@@ -9,9 +9,10 @@ absolute time means little) and writes them to a JSON file:
   setpoint_us           trajectory flat outputs + flatness feedforward
   control_cycle_us      setpoint + law + mixer, what one 250 Hz control step costs
   ekf_predict_us        one EKF prediction (nominal state + 19x19 covariance), no fusion
-  ekf_fuse_*_us         one fusion of a queued group: GPS position (3 rows, with the
-                        delay buffer), GPS velocity (3), barometer (1), heading (1);
-                        a cycle pays for a prediction and at most one of these
+  ekf_fuse_*_us         one accepted fusion of a queued group: GPS position (3 rows,
+                        with the delay buffer), GPS velocity (3), barometer (1),
+                        heading (1), plus a 19x19 copy (~1 us); a cycle pays for a
+                        prediction and at most one of these
   inprocess_real_time_factor  simulated / wall time of a 60 s flight, 1 kHz physics,
                         250 Hz control (the ceiling for the MAVLink lockstep figure)
 
@@ -111,17 +112,33 @@ def ekf_figures() -> dict:
         clock[0] += 0.004
         est.predict(ImuSample(clock[0], imu.accel_m_s2, imu.gyro_rad_s))
 
+    figures = {}
     fix = est._last_gps
-    z = (0.1, -0.2, 0.05)
-    return {
-        "ekf_predict_us": median_us(predict, 2000),
-        "ekf_fuse_gps_position_us": median_us(
-            lambda: est._fuse_gps_position(z, clock[0] - 0.1, fix), 1000),
-        "ekf_fuse_gps_velocity_us": median_us(
-            lambda: est._fuse_gps_velocity(clock[0] - 0.1, fix), 1000),
-        "ekf_fuse_baro_us": median_us(lambda: est._fuse_baro(est._last_baro), 1000),
-        "ekf_fuse_mag_us": median_us(lambda: est._fuse_mag(est._last_mag), 1000),
-    }
+    p_then, _ = est._delayed(clock[0] - 0.1)
+    z = tuple(p + d for p, d in zip(p_then, (0.1, -0.2, 0.05)))   # a plausible fix
+    P0 = est.P.copy()
+
+    def fresh(fuse):
+        # The same measurement fused again and again would shrink P until the gate
+        # refuses it (and a refusal costs less): every call starts from the same P.
+        def call():
+            est.P = P0.copy()
+            fuse()
+        return call
+
+    fusions = {
+        "gps_position": lambda: est._fuse_gps_position(z, clock[0] - 0.1, fix),
+        "gps_velocity": lambda: est._fuse_gps_velocity(clock[0] - 0.1, fix),
+        "baro": lambda: est._fuse_baro(est._last_baro),
+        "mag": lambda: est._fuse_mag(est._last_mag)}
+    for name, fuse in fusions.items():
+        before = sum(s.accepted for s in est.stats.values())
+        figures[f"ekf_fuse_{name}_us"] = median_us(fresh(fuse), 1000)
+        if sum(s.accepted for s in est.stats.values()) == before:
+            raise RuntimeError(f"benchmark fusion {name} was never accepted")
+    est._queue.clear()
+    figures["ekf_predict_us"] = median_us(predict, 2000)   # last: it dead-reckons on
+    return figures
 
 
 def main(argv=None) -> int:

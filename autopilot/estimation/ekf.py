@@ -404,16 +404,23 @@ class Ekf:
     # -- fusion machinery ----------------------------------------------------------------
     def _innovation_variance(self, h, r: float) -> float:
         """h P h' + r for a sparse row h = ((index, coefficient), ...)."""
-        item = self.P.item
-        return sum(ci * cj * item(i, j) for i, ci in h for j, cj in h) + r
+        if len(h) <= 3:
+            item = self.P.item
+            return sum(ci * cj * item(i, j) for i, ci in h for j, cj in h) + r
+        idx = [i for i, _ in h]
+        c = np.array([ci for _, ci in h])
+        return float(c @ (self.P[:, idx] @ c)[idx]) + r
 
     def _fuse_scalar(self, h, y: float, r: float) -> float:
         """One scalar update of the error state; returns y^2 / S (its NIS)."""
         P, dx = self.P, self._dx
-        (i0, c0), *rest = h
-        Ph = P[:, i0] * c0
-        for i, ci in rest:
-            Ph += P[:, i] * ci
+        if len(h) <= 3:   # a few columns: cheaper added than gathered
+            (i0, c0), *rest = h
+            Ph = P[:, i0] * c0
+            for i, ci in rest:
+                Ph += P[:, i] * ci
+        else:
+            Ph = P[:, [i for i, _ in h]] @ np.array([ci for _, ci in h])
         y -= sum(ci * dx.item(i) for i, ci in h)  # sequential: what earlier rows explained
         s = sum(ci * Ph.item(i) for i, ci in h) + r
         k = Ph / s
