@@ -42,7 +42,6 @@ import math
 import os
 import signal
 import socket
-import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,6 +77,7 @@ MOTOR_CUT_S = 0.5                # real time: cut the motors after this long wit
 IDLE_EXIT_S = {"lockstep": 5.0, "realtime": 30.0}  # exit when the autopilot is this silent [s wall]
 SIM_COMPONENT = 51
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+IMPACT_MAX_M_S2 = 16 * 9.80665   # a touchdown's spike on the accelerometer, at most [m/s^2]
 # Message classes, compared by identity: cheaper than get_msgId(), and `msg.id` is not
 # the message id for every message (HIL_SENSOR and HIL_GPS have a field named `id`).
 HEARTBEAT = mavlink.MAVLink_heartbeat_message
@@ -224,11 +224,8 @@ class Simulation:
                 round(vn * 100.0), round(ve * 100.0), round(vd * 100.0),
                 round(speed_cm_s), round(speed_cm_s),
                 round(ax * mg), round(ay * mg), round(az * mg))
-        try:
-            return mavlink.MAVLink_hil_state_quaternion_message(
-                t_us, quat_enu_flu_to_ned_frd((x[6], x[7], x[8], x[9])), p, q, r, *ints)
-        except struct.error:  # pragma: no cover - only a wildly diverged flight gets here
-            pass
+        # Clamped into the fields' ranges: a touchdown spike or a diverged flight would
+        # not fit (the pack fails later, where it cannot be caught per field).
         i16, u16, i32 = (-32767, 32767), (0, 65535), (-2**31, 2**31 - 1)
         lims = (i32, i32, i32, i16, i16, i16, u16, u16, i16, i16, i16)
         ints = tuple(_clamp_int(v, *lim) for v, lim in zip(ints, lims))
@@ -257,19 +254,26 @@ class Simulation:
         self.omega_cmd, self.armed = [0.0, 0.0, 0.0, 0.0], False
 
     def _with_impact(self, force_flu):
-        """Add the last frame's touchdown to this frame's accelerometer reading.
+        """Add the touchdown to the accelerometer reading, at most 16 g a frame.
 
         The plant stops a touching-down vehicle within one step (inelastic contact);
         an accelerometer feels that as a short spike, the velocity change over its
-        sample period. Without it the IMU would say the vehicle is still sinking.
+        sample period, spread over a few frames so that it stays inside a MEMS
+        accelerometer's +-16 g range (landing gear gives that much). Without it the
+        IMU would say the vehicle is still sinking.
         """
-        q = self.x[6:10]
-        dv_body = quat_to_rotation((q[0], -q[1], -q[2], -q[3]))
+        dt = FRAME_US * 1e-6
         ve, vn, vu = self._impact_m_s
-        k = 1.0 / (FRAME_US * 1e-6)
-        self._impact_m_s = None
-        return tuple(f + k * (r[0] * ve + r[1] * vn + r[2] * vu)
-                     for f, r in zip(force_flu, dv_body))
+        dv = math.sqrt(ve * ve + vn * vn + vu * vu)
+        share = min(1.0, IMPACT_MAX_M_S2 * dt / dv) if dv > 0.0 else 1.0
+        self._impact_m_s = (ve * (1 - share), vn * (1 - share), vu * (1 - share))
+        if share == 1.0:
+            self._impact_m_s = None
+        q = self.x[6:10]
+        r = quat_to_rotation((q[0], -q[1], -q[2], -q[3]))    # world -> body
+        k = share / dt
+        return tuple(f + k * (ri[0] * ve + ri[1] * vn + ri[2] * vu)
+                     for f, ri in zip(force_flu, r))
 
     def advance(self) -> None:
         """Integrate one frame (4 RK4 steps of 1 ms) with the command held."""
