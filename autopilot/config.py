@@ -13,7 +13,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Limits", "read_toml", "lookup", "number", "load_dataclass", "CONFIG_DIR"]
+__all__ = ["ConfigError", "Limits", "setting", "read_toml", "lookup", "number", "load_dataclass",
+           "CONFIG_DIR"]
 
 #: The config folder shipped with the project.
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -33,6 +34,14 @@ class Limits:
     minimum: float = -math.inf
     maximum: float = math.inf
     exclusive_minimum: bool = False  # True: the value must be strictly above `minimum`
+
+
+def setting(key: str, unit: str, description: str, minimum: float = 0.0,
+            maximum: float = math.inf, exclusive_minimum: bool = True):
+    """A dataclass field that `load_dataclass` reads from dotted `key` within these limits
+    (by default strictly positive)."""
+    return dataclasses.field(metadata={"limits": Limits(key, unit, description, minimum,
+                                                        maximum, exclusive_minimum)})
 
 
 def read_toml(path: Path) -> dict[str, Any]:

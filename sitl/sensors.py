@@ -32,15 +32,16 @@ Profiles live in ``config/sensors.toml`` as ``[profiles.NAME.imu|mag|baro|gps]``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from autopilot.config import CONFIG_DIR, ConfigError, Limits, lookup, number, read_toml
+from autopilot.config import CONFIG_DIR, ConfigError, Limits, lookup, number, read_toml, setting
 from autopilot.vehicle.frames import flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotation
 from sitl.geodesy import GeodeticTrack, Home
 
@@ -68,10 +69,8 @@ ISA_EXPONENT = _G0 * _M_AIR / (_R_GAS * ISA_LAPSE_K_M)  # 5.2559 [-]
 
 # ---------------------------------------------------------------- config
 
-def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
-             maximum: float = math.inf, exclusive_minimum: bool = False):
-    return field(metadata={"limits": Limits(key, unit, description, minimum, maximum,
-                                            exclusive_minimum)})
+# sensors.toml's limits are inclusive unless a field says otherwise
+_setting = functools.partial(setting, exclusive_minimum=False)
 
 
 @dataclass(frozen=True)

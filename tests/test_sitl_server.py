@@ -723,3 +723,35 @@ def test_hold_disarmed_after_is_refused_in_real_time():
     # THEN the simulator refuses to start (status 2) and says why
     assert run.returncode == 2
     assert "--hold-disarmed-after needs lockstep" in run.stderr
+
+
+# ------------------------------------------------------------------ touchdown on the IMU
+def test_the_accelerometer_feels_a_touchdown_within_its_range():
+    # GIVEN the simulator (exact sensors), the vehicle dropped from 0.5 m, rotors off
+    from autopilot.links.sim_link import SimDecoder
+    from autopilot.vehicle.params import load_vehicle
+    from sitl.dynamics import hover_state
+    from sitl.sensors import load_sensor_config
+    from sitl.server import IMPACT_MAX_M_S2, Simulation
+    vehicle = load_vehicle()
+    sim = Simulation(vehicle, load_sensor_config("perfect"), seed=0)
+    sim.x = hover_state((0.0, 0.0, 0.5))
+    decoder = SimDecoder()
+    g, dt = vehicle.gravity_m_s2, 0.004
+    vertical = []
+    for _ in range(150):                       # 0.6 s: falls 0.32 s, then rests
+        frame = None
+        for datagram in [*sim.datagrams(), sim.truth_datagram()]:
+            frame = decoder.decode(datagram) or frame
+        vertical.append(frame.imu.accel_m_s2[2])
+        sim.advance()
+    # THEN free fall reads ~0, rest reads g, and the integral of (f_z - g) over the
+    # whole drop is ~0: the accelerometer says the vehicle stopped, as it did (without
+    # the touchdown it would say -sqrt(2 g h) = -3.1 m/s, still sinking)
+    assert abs(vertical[10]) < 1e-6 and vertical[-1] == pytest.approx(g)
+    assert abs(sum((f - g) * dt for f in vertical)) < g * dt
+    # AND no reading leaves a +-16 g accelerometer's range (the spike is spread), and
+    # every truth message packed (its int16 fields are clamped)
+    assert max(vertical) <= (IMPACT_MAX_M_S2 + g) * (1 + 1e-6)   # float32 on the wire
+    assert sum(f > 2 * g for f in vertical) >= 2
+    assert decoder.malformed == 0

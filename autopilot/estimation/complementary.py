@@ -16,44 +16,37 @@ from the accelerometer, heading from the magnetometer, the local origin at the G
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import pymap3d
 
-from autopilot.config import CONFIG_DIR, Limits, load_dataclass, read_toml
+from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
+from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
+                                               level_from_specific_force)
 from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
 from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_euler, wrap_pi
 
 __all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_complementary_config"]
-
-# GPS older than this [s] makes the estimate unhealthy.
-GPS_TIMEOUT_S = 1.0
-
-
-def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
-             maximum: float = math.inf, positive: bool = True):
-    return field(metadata={"limits": Limits(f"complementary.{key}", unit, description,
-                                            minimum, maximum, exclusive_minimum=positive)})
 
 
 @dataclass(frozen=True)
 class ComplementaryConfig:
     """Tuning of the complementary estimator (config/estimator.toml)."""
 
-    accel_noise_m_s2: float = _setting("accel_noise_m_s2", "m/s^2", "accelerometer noise")
-    gps_position_floor_m: float = _setting("gps_position_floor_m", "m",
+    accel_noise_m_s2: float = setting("complementary.accel_noise_m_s2", "m/s^2", "accelerometer noise")
+    gps_position_floor_m: float = setting("complementary.gps_position_floor_m", "m",
                                            "floor under the GPS accuracy")
-    gps_velocity_noise_m_s: float = _setting("gps_velocity_noise_m_s", "m/s",
+    gps_velocity_noise_m_s: float = setting("complementary.gps_velocity_noise_m_s", "m/s",
                                              "GPS velocity noise")
-    baro_noise_m: float = _setting("baro_noise_m", "m", "barometer noise")
-    tilt_gain_1_s: float = _setting("tilt_gain_1_s", "1/s", "tilt correction gain",
-                                    positive=False)
-    heading_gain_1_s: float = _setting("heading_gain_1_s", "1/s", "heading correction gain",
-                                       positive=False)
-    mag_declination_deg: float = _setting("mag_declination_deg", "deg",
+    baro_noise_m: float = setting("complementary.baro_noise_m", "m", "barometer noise")
+    tilt_gain_1_s: float = setting("complementary.tilt_gain_1_s", "1/s", "tilt correction gain",
+                                    exclusive_minimum=False)
+    heading_gain_1_s: float = setting("complementary.heading_gain_1_s", "1/s", "heading correction gain",
+                                       exclusive_minimum=False)
+    mag_declination_deg: float = setting("complementary.mag_declination_deg", "deg",
                                           "magnetic declination", -180.0, 180.0, False)
-    init_time_s: float = _setting("init_time_s", "s", "initialisation time")
+    init_time_s: float = setting("complementary.init_time_s", "s", "initialisation time")
 
 
 def load_complementary_config(path: Path | str | None = None) -> ComplementaryConfig:
@@ -139,9 +132,7 @@ class ComplementaryEstimator:
         self._baro_offset_m: float | None = None
         self._last_baro: BaroSample | None = None
         self._last_mag: MagSample | None = None
-        self._init_accel = [0.0, 0.0, 0.0]
-        self._init_count = 0
-        self._init_start_s: float | None = None
+        self._still = StillAverage(config.init_time_s)
 
     @property
     def initialised(self) -> bool:
@@ -152,17 +143,9 @@ class ComplementaryEstimator:
         gps, mag = self._last_gps, self._last_mag
         if gps is None or gps.fix_type < 3 or mag is None or self._last_baro is None:
             return
-        if self._init_start_s is None:
-            self._init_start_s = imu.time_s
-        for i in range(3):
-            self._init_accel[i] += imu.accel_m_s2[i]
-        self._init_count += 1
-        if imu.time_s - self._init_start_s < self.config.init_time_s:
+        if not self._still.add(imu):
             return
-        fx, fy, fz = (a / self._init_count for a in self._init_accel)
-        # At rest f = R' (0, 0, g) = g (-sin pitch, cos pitch sin roll, cos pitch cos roll)
-        roll = math.atan2(fy, fz)
-        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        roll, pitch = level_from_specific_force(self._still.mean())
         level = euler_to_quat(roll, pitch, 0.0)
         self._q = euler_to_quat(roll, pitch, self._mag_heading(level, mag))
         self.origin = (gps.lat_deg, gps.lon_deg, gps.alt_m)

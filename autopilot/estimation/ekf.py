@@ -33,13 +33,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pymap3d
 
-from autopilot.config import CONFIG_DIR, Limits, load_dataclass, read_toml
+from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
+from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
+                                               level_from_specific_force)
 from autopilot.estimation.lowpass import LowPass2p
 from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
 from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_euler,
@@ -48,62 +50,54 @@ from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_eul
 __all__ = ["EkfConfig", "Ekf", "NominalState", "FusionStats", "load_ekf_config", "N_STATES"]
 
 N_STATES = 19
-P_, V_, TH_, BG_, BA_, BGPS_, BBARO_ = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
-                                        slice(12, 15), slice(15, 18), 18)
-GPS_TIMEOUT_S = 1.0   # a fix older than this makes the estimate unhealthy
-_I3 = np.eye(3)
-
-
-def _setting(key: str, unit: str, description: str, minimum: float = 0.0,
-             maximum: float = math.inf, positive: bool = True):
-    return field(metadata={"limits": Limits(f"ekf.{key}", unit, description, minimum,
-                                            maximum, exclusive_minimum=positive)})
+TH_, BA_, BBARO_ = slice(6, 9), slice(12, 15), 18   # attitude, accel bias, baro bias
+QUEUE_LENGTH = 16     # measurement groups waiting for a cycle, at most
 
 
 @dataclass(frozen=True)
 class EkfConfig:
     """Noise model and gates of the EKF (config/estimator.toml, table [ekf])."""
 
-    accel_noise_density: float = _setting("accel_noise_density", "m/s^2/sqrt(Hz)",
+    accel_noise_density: float = setting("ekf.accel_noise_density", "m/s^2/sqrt(Hz)",
                                           "accelerometer white noise")
-    gyro_noise_density: float = _setting("gyro_noise_density", "rad/s/sqrt(Hz)",
+    gyro_noise_density: float = setting("ekf.gyro_noise_density", "rad/s/sqrt(Hz)",
                                          "gyro white noise")
-    accel_bias_walk: float = _setting("accel_bias_walk", "m/s^3/sqrt(Hz)",
+    accel_bias_walk: float = setting("ekf.accel_bias_walk", "m/s^3/sqrt(Hz)",
                                       "accelerometer bias random walk")
-    gyro_bias_walk: float = _setting("gyro_bias_walk", "rad/s^2/sqrt(Hz)",
+    gyro_bias_walk: float = setting("ekf.gyro_bias_walk", "rad/s^2/sqrt(Hz)",
                                      "gyro bias random walk")
-    accel_bias_init_m_s2: float = _setting("accel_bias_init_m_s2", "m/s^2",
+    accel_bias_init_m_s2: float = setting("ekf.accel_bias_init_m_s2", "m/s^2",
                                            "accelerometer bias 1 sigma at start")
-    gyro_bias_init_rad_s: float = _setting("gyro_bias_init_rad_s", "rad/s",
+    gyro_bias_init_rad_s: float = setting("ekf.gyro_bias_init_rad_s", "rad/s",
                                            "gyro bias 1 sigma at start")
-    gps_delay_s: float = _setting("gps_delay_s", "s", "GPS latency", 0.0, 0.5, False)
-    gps_position_floor_m: float = _setting("gps_position_floor_m", "m",
+    gps_delay_s: float = setting("ekf.gps_delay_s", "s", "GPS latency", 0.0, 0.5, False)
+    gps_position_floor_m: float = setting("ekf.gps_position_floor_m", "m",
                                            "floor under the receiver's stated accuracy")
-    gps_velocity_noise_m_s: float = _setting("gps_velocity_noise_m_s", "m/s",
+    gps_velocity_noise_m_s: float = setting("ekf.gps_velocity_noise_m_s", "m/s",
                                              "GPS velocity noise")
-    gps_bias_share: float = _setting("gps_bias_share", "",
+    gps_bias_share: float = setting("ekf.gps_bias_share", "",
                                      "share of the stated GPS variance that wanders",
                                      0.0, 0.99, False)
-    gps_bias_time_constant_s: float = _setting("gps_bias_time_constant_s", "s",
+    gps_bias_time_constant_s: float = setting("ekf.gps_bias_time_constant_s", "s",
                                                "GPS bias correlation time")
-    baro_noise_m: float = _setting("baro_noise_m", "m", "barometer white noise")
-    baro_bias_walk: float = _setting("baro_bias_walk", "m/sqrt(s)",
+    baro_noise_m: float = setting("ekf.baro_noise_m", "m", "barometer white noise")
+    baro_bias_walk: float = setting("ekf.baro_bias_walk", "m/sqrt(s)",
                                      "barometer drift random walk")
-    mag_noise_gauss: float = _setting("mag_noise_gauss", "gauss", "magnetometer noise")
-    mag_declination_deg: float = _setting("mag_declination_deg", "deg",
+    mag_noise_gauss: float = setting("ekf.mag_noise_gauss", "gauss", "magnetometer noise")
+    mag_declination_deg: float = setting("ekf.mag_declination_deg", "deg",
                                           "magnetic declination", -180.0, 180.0, False)
-    mag_inclination_deg: float = _setting("mag_inclination_deg", "deg",
+    mag_inclination_deg: float = setting("ekf.mag_inclination_deg", "deg",
                                           "magnetic inclination (dip)", -89.0, 89.0, False)
-    gps_gate_sigma: float = _setting("gps_gate_sigma", "", "GPS innovation gate")
-    baro_gate_sigma: float = _setting("baro_gate_sigma", "", "barometer innovation gate")
-    mag_gate_sigma: float = _setting("mag_gate_sigma", "", "heading innovation gate")
-    gps_reset_timeout_s: float = _setting("gps_reset_timeout_s", "s",
+    gps_gate_sigma: float = setting("ekf.gps_gate_sigma", "", "GPS innovation gate")
+    baro_gate_sigma: float = setting("ekf.baro_gate_sigma", "", "barometer innovation gate")
+    mag_gate_sigma: float = setting("ekf.mag_gate_sigma", "", "heading innovation gate")
+    gps_reset_timeout_s: float = setting("ekf.gps_reset_timeout_s", "s",
                                           "rejected GPS position time before a reset")
-    init_time_s: float = _setting("init_time_s", "s", "still time before initialising")
-    gyro_cutoff_hz: float = _setting("gyro_cutoff_hz", "Hz",
+    init_time_s: float = setting("ekf.init_time_s", "s", "still time before initialising")
+    gyro_cutoff_hz: float = setting("ekf.gyro_cutoff_hz", "Hz",
                                      "low-pass on the rates the controller gets (0 = off)",
-                                     positive=False)
-    imu_rate_hz: float = _setting("imu_rate_hz", "Hz", "nominal IMU rate")
+                                     exclusive_minimum=False)
+    imu_rate_hz: float = setting("ekf.imu_rate_hz", "Hz", "nominal IMU rate")
 
 
 def load_ekf_config(path: Path | str | None = None) -> EkfConfig:
@@ -137,6 +131,16 @@ class FusionStats:
     last_test_ratio: float = 0.0
 
 
+def _field_bearing(R, mag: MagSample) -> tuple[float, float]:
+    """(bearing [rad, CCW from East], squared horizontal strength [gauss^2]) of the
+    measured field rotated into the world by R."""
+    (r00, r01, r02), (r10, r11, r12), _ = R
+    bx, by, bz = mag.field_gauss
+    mx = r00 * bx + r01 * by + r02 * bz
+    my = r10 * bx + r11 * by + r12 * bz
+    return math.atan2(my, mx), mx * mx + my * my
+
+
 def _skew(x, y, z):
     return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
@@ -152,8 +156,8 @@ class Ekf:
         c = self.config = config
         self.g = gravity_m_s2
         self.origin: tuple[float, float, float] | None = None  # lat, lon [deg], alt [m AMSL]
-        self._declination = math.radians(c.mag_declination_deg)
-        self._north_angle = math.pi / 2 - self._declination  # field bearing from East, CCW
+        # magnetic north's bearing from East, CCW [rad]
+        self._north_angle = math.pi / 2 - math.radians(c.mag_declination_deg)
         tan_dip = math.tan(math.radians(c.mag_inclination_deg))
         self._mag_bearing_row = (math.cos(self._north_angle) * tan_dip,
                                  math.sin(self._north_angle) * tan_dip, 1.0)
@@ -171,12 +175,14 @@ class Ekf:
         self._dx = np.zeros(N_STATES)
         self._q_key = None
         self._decay_dt = self._decay_value = None
-        self._queue: deque = deque(maxlen=16)   # (fuse, args) waiting for a cycle
+        self._queue: deque = deque(maxlen=QUEUE_LENGTH)   # (fuse, args) waiting for a cycle
         self._last_force = (0.0, 0.0, gravity_m_s2)                    # body [m/s^2]
         self._last_rotation = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
         self.dropped_measurements = 0
-        # (t, p - correction so far, v - correction so far), newest last
-        self._history: deque = deque(maxlen=max(2, int(round(c.gps_delay_s * c.imu_rate_hz)) + 4))
+        # (t, p - correction so far, v - correction so far), newest last; long enough
+        # for a fix that waited in a full queue
+        self._history: deque = deque(
+            maxlen=int(round(c.gps_delay_s * c.imu_rate_hz)) + QUEUE_LENGTH + 2)
         self._correction = [0.0] * 6
         self._time_s: float | None = None
         self._last_imu: ImuSample | None = None
@@ -186,9 +192,7 @@ class Ekf:
         self._last_gps: GpsFix | None = None
         self._last_baro: BaroSample | None = None
         self._last_mag: MagSample | None = None
-        self._init_accel = [0.0, 0.0, 0.0]
-        self._init_count = 0
-        self._init_start_s: float | None = None
+        self._still = StillAverage(c.init_time_s)
         self._last_position_fusion_s = -math.inf
         self._rejecting_since_s: float | None = None
         self.gps_resets = 0
@@ -208,18 +212,11 @@ class Ekf:
         gps, mag, baro = self._last_gps, self._last_mag, self._last_baro
         if gps is None or gps.fix_type < 3 or mag is None or baro is None:
             return
-        if self._init_start_s is None:
-            self._init_start_s = imu.time_s
-        for i in range(3):
-            self._init_accel[i] += imu.accel_m_s2[i]
-        self._init_count += 1
-        if imu.time_s - self._init_start_s < self.config.init_time_s:
+        if not self._still.add(imu):
             return
         c = self.config
-        fx, fy, fz = (a / self._init_count for a in self._init_accel)
-        # At rest f = R' (0, 0, g) = g (-sin pitch, cos pitch sin roll, cos pitch cos roll)
-        roll = math.atan2(fy, fz)
-        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        fx, fy, fz = self._still.mean()
+        roll, pitch = level_from_specific_force((fx, fy, fz))
         level = euler_to_quat(roll, pitch, 0.0)
         yaw, sigma_yaw = self._mag_yaw(level, mag)
         self._q = euler_to_quat(roll, pitch, yaw)
@@ -254,7 +251,7 @@ class Ekf:
         tilt error (the bearing row h sees none of it). Independent priors would let
         the first GPS fixes make the tilt look known while only tilt + bias is."""
         fx, fy, fz = f
-        A = np.array(((0.0, -fz, fy), (fz, 0.0, -fx), (-fy, fx, 0.0))) / (fx * fx + fy * fy + fz * fz)
+        A = _skew(fx, fy, fz) / (fx * fx + fy * fy + fz * fz)
         R = np.array(quat_to_rotation(self._q))
         h = np.asarray(self._mag_bearing_row) @ R          # bearing row, body frame
         yaw_axis = R[2]                                    # world up in body axes
@@ -272,15 +269,13 @@ class Ekf:
     def _mag_yaw(self, q, mag: MagSample) -> tuple[float, float]:
         """(yaw [rad, CCW from East] the field implies for q's tilt, its 1 sigma [rad]):
         the heading at initialisation."""
-        (r00, r01, r02), (r10, r11, r12), _ = quat_to_rotation(q)
-        bx, by, bz = mag.field_gauss
-        mx = r00 * bx + r01 * by + r02 * bz
-        my = r10 * bx + r11 * by + r12 * bz
-        horizontal = math.hypot(mx, my)
-        field_angle = math.atan2(my, mx)   # where the field points now, from East
-        yaw = wrap_pi(self._north_angle - field_angle + quat_to_euler(q)[2])
-        sigma = max(self.config.mag_noise_gauss, 1e-4) / max(horizontal, 1e-3)
-        return yaw, sigma
+        bearing, n = _field_bearing(quat_to_rotation(q), mag)
+        yaw = wrap_pi(self._north_angle - bearing + quat_to_euler(q)[2])
+        return yaw, self._heading_sigma(n)
+
+    def _heading_sigma(self, horizontal2: float) -> float:
+        """1 sigma of a heading from a field of squared horizontal strength [rad]."""
+        return max(self.config.mag_noise_gauss, 1e-4) / math.sqrt(max(horizontal2, 1e-6))
 
     # -- prediction ------------------------------------------------------------------
     def predict(self, imu: ImuSample) -> None:
@@ -548,11 +543,7 @@ class Ekf:
         """The field's bearing in the world, with the estimated attitude, should be the
         site's magnetic north: innovation N - bearing; H = d bearing / d theta."""
         R = quat_to_rotation(self._q)
-        (r00, r01, r02), (r10, r11, r12), _ = R
-        bx, by, bz = sample.field_gauss
-        mx = r00 * bx + r01 * by + r02 * bz
-        my = r10 * bx + r11 * by + r12 * bz
-        n = mx * mx + my * my
+        bearing, n = _field_bearing(R, sample)
         if n < 1e-8:     # no horizontal field (near a magnetic pole): no heading
             return
         # A world rotation phi turns the field by phi x m, its bearing by
@@ -561,8 +552,8 @@ class Ekf:
         # otherwise correlate gain and innovation, a slow drift of roll and pitch).
         hw = self._mag_bearing_row
         h = tuple((6 + j, hw[0] * R[0][j] + hw[1] * R[1][j] + hw[2] * R[2][j]) for j in range(3))
-        y = wrap_pi(self._north_angle - math.atan2(my, mx))
-        sigma = max(self.config.mag_noise_gauss, 1e-4) / math.sqrt(n)
+        y = wrap_pi(self._north_angle - bearing)
+        sigma = self._heading_sigma(n)
         self._fuse_group("mag", [(h, y, sigma * sigma)], self.config.mag_gate_sigma)
 
     # -- output --------------------------------------------------------------------------

@@ -4,33 +4,32 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from autopilot.config import CONFIG_DIR, ConfigError, read_toml
-from autopilot.estimation.complementary import (ComplementaryConfig, ComplementaryEstimator,
-                                                load_complementary_config)
-from autopilot.estimation.ekf import Ekf, EkfConfig, load_ekf_config
+from autopilot.config import CONFIG_DIR, ConfigError, load_dataclass, read_toml
+from autopilot.estimation.complementary import ComplementaryConfig, ComplementaryEstimator
+from autopilot.estimation.ekf import Ekf, EkfConfig
 
 __all__ = ["EstimatorConfig", "load_estimator_config", "make_estimator", "ESTIMATORS"]
 
 EstimatorConfig = EkfConfig | ComplementaryConfig
 
-#: type name -> (config loader, estimator class)
-ESTIMATORS = {"ekf": (load_ekf_config, Ekf),
-              "complementary": (load_complementary_config, ComplementaryEstimator)}
+#: type name -> estimator class (each names its config dataclass in `config_type`)
+ESTIMATORS = {"ekf": Ekf, "complementary": ComplementaryEstimator}
 
 
 def load_estimator_config(path: Path | str | None = None,
                           override_type: str | None = None) -> EstimatorConfig:
     """The config of the estimator that `path`'s ``type`` (or `override_type`) names."""
     path = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
-    kind = override_type or read_toml(path).get("type")
+    table = read_toml(path)
+    kind = override_type or table.get("type")
     if kind not in ESTIMATORS:
         raise ConfigError(f"{path}: 'type' must be one of {sorted(ESTIMATORS)}, got {kind!r}")
-    return ESTIMATORS[kind][0](path)
+    return load_dataclass(ESTIMATORS[kind].config_type, table, path)
 
 
 def make_estimator(config: EstimatorConfig, gravity_m_s2: float):
     """A fresh estimator for `config` (initialises itself on the ground)."""
-    for _, cls in ESTIMATORS.values():
+    for cls in ESTIMATORS.values():
         if isinstance(config, cls.config_type):
             return cls(config, gravity_m_s2)
     raise TypeError(f"no estimator takes {type(config).__name__}")

@@ -4,42 +4,36 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from autopilot.config import CONFIG_DIR, ConfigError, Limits, load_dataclass, read_toml
+from autopilot.config import CONFIG_DIR, ConfigError, load_dataclass, read_toml, setting
 
 __all__ = ["VehicleParams", "load_vehicle"]
-
-
-def _param(key: str, unit: str, description: str, minimum: float = 0.0,
-           maximum: float = math.inf, positive: bool = True):
-    return field(metadata={"limits": Limits(key, unit, description, minimum, maximum,
-                                            exclusive_minimum=positive)})
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """Vehicle parameters in SI units; see config/vehicle.toml for their sources."""
 
-    mass_kg: float = _param("paper.m", "kg", "mass")
-    gravity_m_s2: float = _param("paper.g", "m/s^2", "gravitational acceleration")
-    arm_length_m: float = _param("paper.d", "m", "arm length")
-    thrust_coeff: float = _param("paper.cT", "N/(rad/s)^2", "thrust coefficient cT")
-    torque_coeff: float = _param("paper.cQ", "N m/(rad/s)^2", "reaction-torque coefficient cQ")
-    ixx_kg_m2: float = _param("paper.Ixx", "kg m^2", "moment of inertia about x")
-    iyy_kg_m2: float = _param("paper.Iyy", "kg m^2", "moment of inertia about y")
-    izz_kg_m2: float = _param("paper.Izz", "kg m^2", "moment of inertia about z")
-    rotor_inertia_kg_m2: float = _param("paper.Jr", "kg m^2", "rotor inertia", positive=False)
-    rotor_speed_max_rad_s: float = _param("motors.rotor_speed_max_rad_s", "rad/s",
+    mass_kg: float = setting("paper.m", "kg", "mass")
+    gravity_m_s2: float = setting("paper.g", "m/s^2", "gravitational acceleration")
+    arm_length_m: float = setting("paper.d", "m", "arm length")
+    thrust_coeff: float = setting("paper.cT", "N/(rad/s)^2", "thrust coefficient cT")
+    torque_coeff: float = setting("paper.cQ", "N m/(rad/s)^2", "reaction-torque coefficient cQ")
+    ixx_kg_m2: float = setting("paper.Ixx", "kg m^2", "moment of inertia about x")
+    iyy_kg_m2: float = setting("paper.Iyy", "kg m^2", "moment of inertia about y")
+    izz_kg_m2: float = setting("paper.Izz", "kg m^2", "moment of inertia about z")
+    rotor_inertia_kg_m2: float = setting("paper.Jr", "kg m^2", "rotor inertia", exclusive_minimum=False)
+    rotor_speed_max_rad_s: float = setting("motors.rotor_speed_max_rad_s", "rad/s",
                                           "maximum rotor speed")
-    rotor_speed_min_rad_s: float = _param("motors.rotor_speed_min_rad_s", "rad/s",
-                                          "armed idle rotor speed", positive=False)
-    motor_time_constant_s: float = _param("motors.time_constant_s", "s",
+    rotor_speed_min_rad_s: float = setting("motors.rotor_speed_min_rad_s", "rad/s",
+                                          "armed idle rotor speed", exclusive_minimum=False)
+    motor_time_constant_s: float = setting("motors.time_constant_s", "s",
                                           "motor lag time constant (0 = instantaneous)",
-                                          maximum=1.0, positive=False)
-    drag_n_per_m_s: float = _param("airframe.drag_n_per_m_s", "N/(m/s)",
-                                   "linear translational drag", positive=False)
+                                          maximum=1.0, exclusive_minimum=False)
+    drag_n_per_m_s: float = setting("airframe.drag_n_per_m_s", "N/(m/s)",
+                                   "linear translational drag", exclusive_minimum=False)
 
     def __post_init__(self) -> None:
         if self.rotor_speed_min_rad_s >= self.rotor_speed_max_rad_s:
