@@ -396,6 +396,9 @@ class _Shutdown(BaseException):
     """
 
 
+_STOP_SIGNALS = {signal.SIGTERM, signal.SIGINT}
+
+
 def _on_signal(signum, _frame):
     # A second signal while shutting down takes the default action (terminate).
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -495,7 +498,7 @@ def serve(options: ServerOptions) -> int:
     log.info("udp 127.0.0.1:%d, %s, sensors %s, seed %d%s; waiting for the autopilot's "
              "HEARTBEAT", options.port, mode, options.sensors, options.seed,
              f", truth {options.truth}" if truth else "")
-    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous = {s: signal.getsignal(s) for s in _STOP_SIGNALS}
     for s in previous:
         signal.signal(s, _on_signal)
     reason = "?"
@@ -541,12 +544,20 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
     was_armed = False  # whether an armed answer was ever applied (for the log lines)
 
     def resend(lost: bool) -> None:
-        """The frame again: its answer was lost (a resend), or the clock is held."""
-        link.send(datagrams)
-        if lost:
-            stats.resends += 1
-        else:
-            stats.held += 1
+        """The frame again: its answer was lost (a resend), or the clock is held.
+
+        SIGTERM/SIGINT wait while it runs, so that the count at exit is exactly the frames
+        resent (a stop between the send and the count lost one; resends are rare: cheap).
+        """
+        signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            link.send(datagrams)
+            if lost:
+                stats.resends += 1
+            else:
+                stats.held += 1
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
 
     while True:
         t_us = sim.time_usec
