@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -19,7 +20,7 @@ from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode, mode_from_custom
 from autopilot.navigator import Navigator
 
-__all__ = ["Commander", "FORCE_DISARM_MAGIC"]
+__all__ = ["Commander", "CommanderSettings", "FORCE_DISARM_MAGIC", "command_param"]
 
 FORCE_DISARM_MAGIC = 21196   # param2 of ARM_DISARM that overrides the checks (MAVLink spec)
 # Landed: the reference is on the ground and, low-passed over LANDED_FILTER_S (GPS
@@ -32,11 +33,18 @@ LANDED_VZ_M_S = 0.2
 LANDED_VXY_M_S = 1.0
 LANDED_TIME_S = 1.0
 AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
-AUTO_DISARM_S = 2.0          # after landing (PX4's COM_DISARM_LAND)
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
 IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
 
 MAV = mavlink
+
+
+@dataclass(frozen=True)
+class CommanderSettings:
+    """Failsafe timings on the simulated clock (PX4's COM_* parameters)."""
+
+    auto_disarm_s: float = 2.0          # disarm this long after landing (COM_DISARM_LAND)
+    offboard_loss_s: float = 1.0        # no setpoint this long: leave offboard (COM_OF_LOSS_T)
 
 
 class Commander:
@@ -46,11 +54,15 @@ class Commander:
     ----------
     navigator : the reference source it switches.
     make_executor : builds a mission executor from (items, origin) when a mission starts.
+    estimator_name : named in the arming message.
+    settings : failsafe timings.
     """
 
     def __init__(self, navigator: Navigator, make_executor: Callable,
-                 estimator_name: str = "unknown"):
+                 estimator_name: str = "unknown",
+                 settings: CommanderSettings = CommanderSettings()):
         self.nav = navigator
+        self.settings = settings
         self.estimator_name = estimator_name
         self.make_executor = make_executor
         self.armed = False
@@ -66,6 +78,8 @@ class Commander:
         self._filter_time: float | None = None
         self._landed_at: float | None = None
         self._pending_takeoff_alt: float | None = None
+        self._setpoint = None                # the newest offboard setpoint ...
+        self._setpoint_s = -math.inf         # ... and when it came [s, simulated]
 
     # -- what the rest of the autopilot reads -------------------------------------
     @property
@@ -108,10 +122,10 @@ class Commander:
         return handler(params, t_s)
 
     def _arm_disarm(self, p, t_s) -> int:
-        force = _value(p[1]) == FORCE_DISARM_MAGIC
-        if _value(p[0]) == 1.0:
+        force = command_param(p[1]) == FORCE_DISARM_MAGIC
+        if command_param(p[0]) == 1.0:
             return self.arm(t_s)
-        if _value(p[0]) == 0.0:
+        if command_param(p[0]) == 0.0:
             return self.disarm(t_s, force)
         return MAV.MAV_RESULT_DENIED
 
@@ -148,7 +162,7 @@ class Commander:
 
     def _takeoff(self, p, t_s) -> int:
         # param7 is the altitude AMSL (PX4); NaN: the default takeoff height.
-        alt_amsl = _value(p[6])
+        alt_amsl = command_param(p[6])
         if alt_amsl is not None and self.origin is not None:
             self._pending_takeoff_alt = alt_amsl - self.origin[2] - float(self.nav.home_m[2])
         else:
@@ -156,7 +170,7 @@ class Commander:
         return self.set_mode(FlightMode.AUTO_TAKEOFF, t_s)
 
     def _do_set_mode(self, p, t_s) -> int:
-        base, main, sub = _value(p[0]), _value(p[1]), _value(p[2])
+        base, main, sub = command_param(p[0]), command_param(p[1]), command_param(p[2])
         if base is None or not int(base) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main is None:
             self.say(MAV.MAV_SEVERITY_WARNING, "Mode change denied: use PX4 custom modes")
             return MAV.MAV_RESULT_DENIED
@@ -174,6 +188,10 @@ class Commander:
         if mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and not self.armed:
             self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
             return MAV.MAV_RESULT_DENIED
+        if mode is FlightMode.OFFBOARD and not self._setpoints_fresh(t_s):
+            # PX4 too: stream setpoints first, then switch (else there is nothing to fly).
+            self.say(MAV.MAV_SEVERITY_WARNING, "Offboard denied: no setpoints streaming")
+            return MAV.MAV_RESULT_TEMPORARILY_REJECTED
         if mode is self.mode:
             # Already there: a resent command (MAVLink resends until it sees the ACK)
             # must not restart the mission or the landing.
@@ -195,22 +213,41 @@ class Commander:
             self.nav.land(t_s)
         elif mode is FlightMode.AUTO_RTL:
             self.nav.return_to_launch(t_s)
+        elif mode is FlightMode.OFFBOARD:
+            self.nav.offboard(t_s, self._setpoint, ground)
+        elif mode is FlightMode.ALTCTL:
+            self.nav.altitude_hold(t_s, self._estimate.position_m, ground)
         else:
             self.nav.hold(t_s, ground)
         self.say(MAV.MAV_SEVERITY_INFO, f"Mode {mode.label}")
 
+    def offboard_setpoint(self, setpoint, t_s: float) -> None:
+        """The newest SET_POSITION_TARGET_LOCAL_NED, parsed (kept in any mode, so that a
+        switch to offboard has one; followed at once while offboard flies)."""
+        self._setpoint, self._setpoint_s = setpoint, t_s
+        if self.mode is FlightMode.OFFBOARD and self.armed:
+            self.nav.set_offboard(setpoint, t_s)
+
+    def _setpoints_fresh(self, t_s: float) -> bool:
+        return self._setpoint is not None and \
+            t_s - self._setpoint_s <= self.settings.offboard_loss_s
+
     # -- every cycle -------------------------------------------------------------------
     def update(self, t_s: float, estimate: StateEstimate) -> None:
-        """Landed detection, auto-disarm, end of takeoff and mission."""
+        """Landed detection, auto-disarm, offboard loss, end of takeoff and mission."""
         self._estimate = estimate
         if not estimate.healthy:
             return
+        self.nav.observe(estimate.position_m)
+        if self.mode is FlightMode.OFFBOARD and not self._setpoints_fresh(t_s):
+            self.say(MAV.MAV_SEVERITY_WARNING, "Offboard setpoints lost: position hold")
+            self.set_mode(FlightMode.POSCTL, t_s)
         height = estimate.position_m[2] - float(self.nav.home_m[2])
         vx, vy, vz = estimate.velocity_m_s
         height_lp, vz_lp, vxy_lp = self._low_pass(t_s, (height, vz, math.hypot(vx, vy)))
         if self.on_ground:
             if self.armed and self._landed_at is not None \
-                    and t_s - self._landed_at >= AUTO_DISARM_S:
+                    and t_s - self._landed_at >= self.settings.auto_disarm_s:
                 self._landed_at = None
                 self.disarm(t_s, reason="landed")
             if self.armed and height > AIRBORNE_HEIGHT_M:
@@ -242,7 +279,7 @@ class Commander:
         return self._filtered
 
 
-def _value(x) -> float | None:
+def command_param(x) -> float | None:
     """A command parameter, or None when it is NaN (unused, as MAVSDK sends it)."""
     x = float(x)
     return None if math.isnan(x) else x

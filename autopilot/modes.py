@@ -15,7 +15,10 @@ __all__ = ["FlightMode", "mode_from_custom"]
 class FlightMode(Enum):
     """(PX4 main mode, PX4 sub mode) of each mode the autopilot flies."""
 
+    ALTCTL = (2, 0)        # altitude hold, sticks centred: level, height and heading held,
+                           # the horizontal position free (the vehicle brakes and drifts)
     POSCTL = (3, 0)        # position hold (no sticks in SITL: hold where it is)
+    OFFBOARD = (6, 0)      # SET_POSITION_TARGET_LOCAL_NED setpoints from a companion/GCS
     AUTO_TAKEOFF = (4, 2)
     AUTO_LOITER = (4, 3)   # PX4's "Hold"
     AUTO_MISSION = (4, 4)

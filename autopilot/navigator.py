@@ -2,7 +2,9 @@
 """Where the vehicle should be: one reference source at a time, switched without a step.
 
 Hold, takeoff, land and return-to-launch are short trajectories built here; a mission
-is its executor. Every switch starts the new source from the reference the old one
+is its executor; offboard is an ``OffboardReference`` that follows the setpoints. The
+altitude hold leaves the horizontal position free: it takes it from the estimate, which
+the commander passes in every cycle (``observe``). Every switch starts the new source from the reference the old one
 gives at that instant (position, velocity, acceleration), so the reference never jumps,
 except on the ground, where a fresh start begins at the estimated position at rest.
 """
@@ -14,8 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.control.trajectory import FlatOutput, Hold, Land, LineTo, Takeoff, Trajectory
+from autopilot.offboard import OffboardReference
 
 __all__ = ["NavigatorSettings", "Navigator"]
+
+OFFBOARD_FLOOR_M = 0.1     # offboard references end this far below home at the lowest
 
 
 @dataclass(frozen=True)
@@ -27,6 +32,23 @@ class NavigatorSettings:
     descent_rate_m_s: float = 0.5
     cruise_speed_m_s: float = 5.0
     rtl_altitude_m: float = 10.0         # above home
+
+
+class _HorizontalFree:
+    """A plan whose horizontal position is wherever the vehicle is (PX4's altitude mode
+    with the sticks centred): height, heading and the plan's braking velocity are kept,
+    the horizontal position error is always zero, so nothing pulls the vehicle back."""
+
+    def __init__(self, plan: Trajectory, position_m):
+        self.plan = plan
+        self.position_m = np.array(position_m, dtype=float)
+
+    def flat(self, t_s: float) -> FlatOutput:
+        f = self.plan.flat(t_s)
+        p = f.position_m.copy()
+        p[:2] = self.position_m[:2]
+        return FlatOutput(p, f.velocity_m_s, f.acceleration_m_s2, f.jerk_m_s3, f.yaw_rad,
+                          f.yaw_rate_rad_s)
 
 
 class Navigator:
@@ -47,8 +69,16 @@ class Navigator:
         """The planned reference at any time, without advancing anything."""
         if self._source is None:
             return None
-        plan = self._source if self.mission is None else self.mission.trajectory
-        return plan.flat(t_s)
+        if self.mission is not None:
+            return self.mission.trajectory.flat(t_s)
+        if isinstance(self._source, OffboardReference):
+            return self._source.peek(t_s)
+        return self._source.flat(t_s)
+
+    def observe(self, position_m) -> None:
+        """The estimated position [m ENU], every cycle (the altitude hold follows it)."""
+        if isinstance(self._source, _HorizontalFree):
+            self._source.position_m[:] = position_m
 
     def _start(self, t_s: float, position_m) -> FlatOutput:
         """Where a new source starts: the current reference, or `position_m` at rest."""
@@ -65,6 +95,28 @@ class Navigator:
         """Stop smoothly and stay (or sit at `ground_position_m`, on the ground)."""
         traj = self._trajectory(t_s, self._start(t_s, ground_position_m))
         traj.append(Hold(traj.next_start()))
+
+    def altitude_hold(self, t_s: float, position_m, ground_position_m=None) -> None:
+        """Stop climbing or sinking smoothly and keep the height; horizontally brake and
+        then go wherever the vehicle drifts (`position_m`: the estimate now)."""
+        self.hold(t_s, ground_position_m)
+        self._source = _HorizontalFree(self._source, position_m)
+
+    def offboard(self, t_s: float, setpoint, ground_position_m=None) -> None:
+        """Follow offboard setpoints from where the reference is, starting with `setpoint`."""
+        s = self.settings
+        # The floor (a little below home) keeps a descending setpoint from winding the
+        # height error up on the ground, and still lets the reference reach home.
+        ref = OffboardReference(self._start(t_s, ground_position_m), t_s, s.cruise_speed_m_s,
+                                s.climb_rate_m_s, s.descent_rate_m_s,
+                                floor_z_m=float(self.home_m[2]) - OFFBOARD_FLOOR_M)
+        ref.set(setpoint, t_s)
+        self._source, self.mission, self.landing = ref, None, False
+
+    def set_offboard(self, setpoint, t_s: float) -> None:
+        """A new offboard setpoint (ignored unless offboard is flying)."""
+        if isinstance(self._source, OffboardReference):
+            self._source.set(setpoint, t_s)
 
     def takeoff(self, t_s: float, altitude_m: float | None, ground_position_m=None) -> None:
         """Climb vertically to `altitude_m` above home (default from the settings), hold."""

@@ -137,3 +137,71 @@ def test_landing_is_detected_through_gps_velocity_noise():
     # THEN it is on the ground within ~2 s (filter settling + LANDED_TIME_S), then disarms
     assert landed_at is not None and landed_at - t_ground < 2.5
     assert not c.armed
+
+
+# ---------------------------------------------------------------- altitude hold, offboard
+def estimate_at(t, position, velocity=(0.0, 0.0, 0.0)):
+    return StateEstimate(t, tuple(position), tuple(velocity), (1.0, 0.0, 0.0, 0.0),
+                         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
+
+
+def airborne(c, t=30.0, z=3.0):
+    """Arm, take off to `z` above home and be there at `t` (the estimate says so)."""
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [488.0 + z], 0.0)
+    c.update(t, estimate_at(t, (0.0, 0.0, z)))
+    assert not c.on_ground
+
+
+def position_setpoint(t, east, north, up):
+    from autopilot.offboard import OffboardSetpoint
+    return OffboardSetpoint(time_s=t, position_m=(east, north, up), velocity_m_s=None,
+                            yaw_rad=None, yaw_rate_rad_s=None, type_mask=0x9F8,
+                            coordinate_frame=M.MAV_FRAME_LOCAL_NED)
+
+
+def test_altitude_hold_keeps_the_height_and_leaves_the_horizontal_position_free():
+    # GIVEN a vehicle hovering at 3 m
+    c = commander()
+    airborne(c)
+    # WHEN it is switched to ALTCTL (PX4 main mode 2) and then drifts 4 m east
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE,
+                            [M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, 0, NAN, NAN, NAN, NAN],
+                            30.0) == M.MAV_RESULT_ACCEPTED
+    assert c.mode is FlightMode.ALTCTL and c.mode.custom_mode == 2 << 16
+    c.update(40.0, estimate_at(40.0, (4.0, 1.0, 2.8)))
+    ref = c.nav.flat(40.0)
+    # THEN the reference is where the vehicle is horizontally (nothing pulls it back)
+    # and at the held height
+    assert ref.position_m[:2] == pytest.approx([4.0, 1.0])
+    assert ref.position_m[2] == pytest.approx(3.0)
+    assert ref.velocity_m_s == pytest.approx([0.0, 0.0, 0.0])
+
+
+def test_offboard_needs_streaming_setpoints_follows_them_and_falls_back_on_loss():
+    c = commander()
+    airborne(c)
+    offboard = [M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0, NAN, NAN, NAN, NAN]
+    # GIVEN no setpoint yet: offboard is refused (PX4: stream first, then switch)
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, offboard, 30.0) == \
+        M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.mode is not FlightMode.OFFBOARD and "no setpoints" in c.status[-1][1]
+    # WHEN setpoints stream (every 0.5 s, within COM_OF_LOSS_T = 1 s) and offboard is asked
+    t = 30.0
+    c.offboard_setpoint(position_setpoint(t, 5.0, 0.0, 3.0), t)
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, offboard, t) == M.MAV_RESULT_ACCEPTED
+    assert c.mode is FlightMode.OFFBOARD and c.mode.custom_mode == 6 << 16
+    while t < 50.0:
+        t += 0.5
+        c.offboard_setpoint(position_setpoint(t, 5.0, 0.0, 3.0), t)
+        c.update(t, estimate_at(t, tuple(c.nav.flat(t).position_m)))
+    # THEN the reference went to the setpoint
+    assert c.nav.flat(t).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)
+    assert c.mode is FlightMode.OFFBOARD
+    # AND WHEN the setpoints stop for longer than COM_OF_LOSS_T, position hold, with a reason
+    c.update(t + 0.9, estimate_at(t + 0.9, (5.0, 0.0, 3.0)))
+    assert c.mode is FlightMode.OFFBOARD
+    c.update(t + 1.1, estimate_at(t + 1.1, (5.0, 0.0, 3.0)))
+    assert c.mode is FlightMode.POSCTL
+    assert "Offboard setpoints lost" in " ".join(text for _, text in c.status)
+    assert c.nav.flat(t + 10.0).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)

@@ -22,7 +22,7 @@ from stack import GCS_COMPID, GCS_SYSID, Item, Stack, mavlink as M
 NAN = math.nan
 REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 LAT, LON = 47.397742, 8.545594
-PX4_AUTO, PX4_LOITER, PX4_MISSION, PX4_POSCTL, PX4_ALTCTL = 4, 3, 4, 3, 2
+PX4_AUTO, PX4_LOITER, PX4_MISSION, PX4_POSCTL, PX4_STABILIZED = 4, 3, 4, 3, 7
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
@@ -269,7 +269,7 @@ def test_do_set_mode_refusals_leave_the_mode_alone(gcs):
         [CUSTOM, PX4_AUTO, PX4_MISSION],   # a mission mode without a mission: DENIED
         [0, PX4_POSCTL, 0],                # no custom-mode bit (ArduPilot-style): DENIED
         [CUSTOM, NAN, 0],                  # no main mode
-        [CUSTOM, PX4_ALTCTL, 0],           # a PX4 mode quadpilot does not fly
+        [CUSTOM, PX4_STABILIZED, 0],       # a PX4 mode quadpilot does not fly
         [CUSTOM, PX4_AUTO, 9],             # an AUTO sub mode that does not exist
     ]
     since = time.monotonic()
