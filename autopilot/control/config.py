@@ -2,14 +2,23 @@
 """Q, R, loop rate and feedforward switches, validated on load."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from autopilot.config import CONFIG_DIR, ConfigError, Limits, lookup, number, read_toml
 
-__all__ = ["ControllerConfig", "load_controller"]
+__all__ = ["ControllerConfig", "load_controller", "Q_LIMITS", "R_LIMITS", "RATE_LIMITS"]
+
+# The rules for each weight and the rate, here and for the MAVLink parameters that set
+# them (autopilot/parameters/table.py): Q positive semi-definite, R positive definite
+# (with diagonal weights: every Q entry >= 0, every R entry > 0); the maxima of the
+# weights only catch typing errors (the paper's largest weight is 10).
+Q_LIMITS = Limits("lqr.Q_diag", "", "state weight, Q >= 0", 0.0, 1e6)
+R_LIMITS = Limits("lqr.R_diag", "", "input weight, R > 0", 0.0, 1e6, exclusive_minimum=True)
+RATE_LIMITS = Limits("loop.rate_hz", "Hz", "control loop rate", 0.0, 2000.0,
+                     exclusive_minimum=True)
 
 
 @dataclass(frozen=True)
@@ -31,13 +40,12 @@ class ControllerConfig:
         return np.diag(self.r_diag)
 
 
-def _diagonal(table, key: str, size: int, description: str, strictly_positive: bool,
-              path: Path) -> tuple[float, ...]:
-    values = lookup(table, key, path)
+def _diagonal(table, limits: Limits, size: int, path: Path) -> tuple[float, ...]:
+    values = lookup(table, limits.key, path)
     if not isinstance(values, list) or len(values) != size:
-        raise ConfigError(f"{path}: '{key}' must be a list of {size} numbers, got {values!r}")
-    return tuple(number(v, Limits(f"{key}[{i}]", "", description, 0.0,
-                                  exclusive_minimum=strictly_positive), path)
+        raise ConfigError(
+            f"{path}: '{limits.key}' must be a list of {size} numbers, got {values!r}")
+    return tuple(number(v, replace(limits, key=f"{limits.key}[{i}]"), path)
                  for i, v in enumerate(values))
 
 
@@ -51,17 +59,14 @@ def _switch(table, key: str, path: Path) -> bool:
 def load_controller(path: Path | str | None = None) -> ControllerConfig:
     """Read and validate a controller file (default: config/controller.toml).
 
-    Q must be positive semi-definite and R positive definite; with diagonal weights
-    that is every Q entry >= 0 and every R entry > 0.
+    Each value is checked against Q_LIMITS, R_LIMITS and RATE_LIMITS.
     """
     path = Path(path) if path is not None else CONFIG_DIR / "controller.toml"
     table = read_toml(path)
     return ControllerConfig(
-        q_diag=_diagonal(table, "lqr.Q_diag", 12, "state weight, Q >= 0", False, path),
-        r_diag=_diagonal(table, "lqr.R_diag", 4, "input weight, R > 0", True, path),
-        rate_hz=number(lookup(table, "loop.rate_hz", path),
-                       Limits("loop.rate_hz", "Hz", "control loop rate", 0.0, 2000.0,
-                              exclusive_minimum=True), path),
+        q_diag=_diagonal(table, Q_LIMITS, 12, path),
+        r_diag=_diagonal(table, R_LIMITS, 4, path),
+        rate_hz=number(lookup(table, RATE_LIMITS.key, path), RATE_LIMITS, path),
         attitude_feedforward=_switch(table, "feedforward.attitude", path),
         thrust_feedforward=_switch(table, "feedforward.thrust", path),
     )

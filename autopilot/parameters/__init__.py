@@ -1,0 +1,16 @@
+# parameters - the MAVLink parameters: one table, a file store, the protocol (no I/O but the file)
+"""Tunable values a ground station reads and sets with PARAM_* messages.
+
+``table``: every parameter (name, unit, limits, default, when it applies) and the
+conversion of values into the autopilot's typed settings; ``store``: the persisted
+file; ``server``: the PARAM protocol as a pure message handler.
+"""
+from autopilot.parameters.server import ParamServer
+from autopilot.parameters.store import load, save
+from autopilot.parameters.table import (PARAMS, FromConfig, ParamSpec, commander_settings,
+                                        controller_config, defaults, mission_defaults,
+                                        navigator_settings, spec, vehicle_params)
+
+__all__ = ["PARAMS", "ParamSpec", "FromConfig", "spec", "defaults", "controller_config",
+           "vehicle_params", "navigator_settings", "mission_defaults", "commander_settings",
+           "load", "save", "ParamServer"]
