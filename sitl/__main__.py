@@ -3,7 +3,10 @@
 [--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T]``
 
 Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
-sensor frames (docs/mavlink_interface.md, "Simulator link"). With
+sensor frames (HIL_GPS, BATTERY_STATUS, HIL_SENSOR, HIL_STATE_QUATERNION:
+docs/mavlink_interface.md, "Simulator link"). The vehicle and its battery come from
+``DIR/vehicle.toml`` ([paper], [motors], [airframe], [battery]), the sensors from
+``DIR/sensors.toml``. With
 ``--hold-disarmed-after T`` (lockstep only) the clock stands still from simulated time
 T on while the autopilot is disarmed (see `sitl.server`). Logs go to stderr.
 Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when

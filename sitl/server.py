@@ -3,8 +3,9 @@
 
 Two parts:
 
-- `Simulation` (no I/O): the plant, the motors, the sensors and the MAVLink encoding of
-  one sensor frame. ``datagrams()`` gives the frame's packed sensor messages and
+- `Simulation` (no I/O): the plant, the motors, the sensors, the battery and the MAVLink
+  encoding of one sensor frame. ``datagrams()`` gives the frame's packed sensor messages
+  (HIL_GPS and BATTERY_STATUS when due, then HIL_SENSOR) and
   ``truth_datagram()`` its ground truth (sent last, off the critical path), ``command()``
   takes an HIL_ACTUATOR_CONTROLS, ``advance()`` integrates one frame (4 ms: 4 RK4
   steps of 1 ms with the command held).
@@ -54,6 +55,7 @@ from autopilot.config import CONFIG_DIR
 from autopilot.vehicle.frames import (enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd,
                                       quat_to_rotation)
 from autopilot.vehicle.params import VehicleParams, load_vehicle
+from sitl.battery import Battery, BatteryConfig, BatteryReading, load_battery_config
 from sitl.dynamics import (GROUND_Z_M, PlantConstants, hover_state, rk4_step,
                            specific_force_body)
 from sitl.geodesy import GeodeticTrack
@@ -83,6 +85,8 @@ IMPACT_MAX_M_S2 = 16 * 9.80665   # a touchdown's spike on the accelerometer, at 
 HEARTBEAT = mavlink.MAVLink_heartbeat_message
 ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
 STANDARD_GRAVITY = 9.80665       # for milli-g [m/s^2]
+FRAME_S = FRAME_US * 1e-6        # one sensor frame [s]
+_INT16_MAX, _UINT16_MAX = 32767, 65535
 _RECV_BYTES = 2048
 
 
@@ -99,6 +103,15 @@ def hold_frame_usec(t_s: float) -> int:
 def _clamp_int(v: float, lo: int, hi: int) -> int:
     i = int(round(v))
     return lo if i < lo else (hi if i > hi else i)
+
+
+def _frames_per_update(rate_hz: float) -> int:
+    """Frames between two updates at `rate_hz`, which must divide the frame rate."""
+    ratio = 1e6 / FRAME_US / rate_hz
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9:
+        raise ValueError(f"{rate_hz} Hz does not divide the {1e6 / FRAME_US:g} Hz frame rate")
+    return n
 
 
 def rotor_command(controls: Sequence[float], mode: int, omega_max_rad_s: float):
@@ -142,15 +155,19 @@ class Simulation:
         Seed of the run's ``numpy.random.Generator`` (sensor noise).
     system_id : int
         MAVLink system id of the simulator's messages.
+    battery : BatteryConfig or None
+        The flight pack (``vehicle.toml [battery]``); None: no battery, no BATTERY_STATUS.
 
     Notes
     -----
     The vehicle starts resting on the ground at home, level, yaw 0 in the paper's ENU
-    frame (facing East: NED yaw +90 deg), rotors stopped and disarmed.
+    frame (facing East: NED yaw +90 deg), rotors stopped and disarmed. The battery is
+    loaded by the rotor speeds at the start of each frame, held over the frame; it
+    reports in frames k % (250 / rate_hz) == 0 and never changes the flight.
     """
 
     def __init__(self, vehicle: VehicleParams, sensors: SensorConfig, seed: int = 0,
-                 system_id: int = 1):
+                 system_id: int = 1, battery: BatteryConfig | None = None):
         self.vehicle = vehicle
         self.consts = PlantConstants(vehicle)
         self.motors = MotorModel(vehicle.motor_time_constant_s, vehicle.rotor_speed_max_rad_s,
@@ -167,6 +184,9 @@ class Simulation:
         self.frame = 0
         self._truth_frame = -1
         self.geodetic = (sensors.home.lat_deg, sensors.home.lon_deg, sensors.home.alt_m)
+        self.battery = Battery(battery) if battery is not None else None
+        self.battery_every = _frames_per_update(battery.rate_hz) if battery else 0
+        self._cq = vehicle.torque_coeff
 
     @property
     def time_usec(self) -> int:
@@ -181,7 +201,8 @@ class Simulation:
 
     def datagrams(self) -> list[bytes]:
         """The current frame's sensor messages, packed, in order: HIL_GPS (when due),
-        HIL_SENSOR. ``truth_datagram`` gives the frame's HIL_STATE_QUATERNION."""
+        BATTERY_STATUS (when due), HIL_SENSOR. ``truth_datagram`` gives the frame's
+        HIL_STATE_QUATERNION."""
         k, x = self.frame, self.x
         t_us = k * FRAME_US
         gps_due = self.suite.gps_due(k)
@@ -192,6 +213,8 @@ class Simulation:
         self.suite.record_truth(geo, (x[3], x[4], x[5]))  # the GPS reports from the past
         if gps_due:
             out.append(self._pack(self._hil_gps(t_us, self.suite.gps_sample(track))))
+        if self.battery_every and k % self.battery_every == 0:
+            out.append(self._pack(self._battery_status(self.battery_reading())))
         w = self.omega
         rotor_ratio = (w[0] + w[1] + w[2] + w[3]) / (4.0 * self.omega_max)
         force_flu = specific_force_body(x, self.omega, self.consts)
@@ -244,6 +267,35 @@ class Simulation:
             _clamp_int(vn * 100.0, -32767, 32767), _clamp_int(ve * 100.0, -32767, 32767),
             _clamp_int(vd * 100.0, -32767, 32767), cog, fix.satellites)
 
+    def rotor_power_w(self) -> float:
+        """Mechanical power of the rotors now [W]: cQ sum |w_i|^3."""
+        w0, w1, w2, w3 = self.omega
+        return self._cq * (abs(w0) * w0 * w0 + abs(w1) * w1 * w1 + abs(w2) * w2 * w2
+                           + abs(w3) * w3 * w3)
+
+    def battery_reading(self) -> BatteryReading | None:
+        """The battery's measurement at the current frame (None without a battery)."""
+        return self.battery.reading(self.rotor_power_w()) if self.battery else None
+
+    @staticmethod
+    def _battery_status(r: BatteryReading):
+        """BATTERY_STATUS of a reading: id 0, all functions, LiPo, temperature unknown,
+        the pack voltage in voltages[0] (cells not measured), the rest UINT16_MAX."""
+        mv = _clamp_int(r.voltage_v * 1000.0, 0, 2 * (_UINT16_MAX - 1))
+        first = min(mv, _UINT16_MAX - 1)
+        voltages = [first] + [_UINT16_MAX] * 9
+        if mv > first:   # above 65.534 V the rest goes into the next entry (the spec's rule)
+            voltages[1] = mv - first
+        t_left = r.time_remaining_s
+        return mavlink.MAVLink_battery_status_message(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, _INT16_MAX,
+            voltages, _clamp_int(r.current_a * 100.0, -1, _INT16_MAX),
+            _clamp_int(r.consumed_mah, 0, 2**31 - 1), _clamp_int(r.energy_j * 0.01, 0, 2**31 - 1),
+            _clamp_int(r.remaining_frac * 100.0, 0, 100),
+            _clamp_int(t_left, 0, 2**31 - 1) if math.isfinite(t_left) else 0,
+            mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED, [0, 0, 0, 0],
+            mavlink.MAV_BATTERY_MODE_UNKNOWN, 0)
+
     def command(self, controls: Sequence[float], mode: int) -> bool:
         """Take an actuator command for the next frame; returns whether it held a NaN."""
         self.omega_cmd, self.armed, has_nan = rotor_command(controls, mode, self.omega_max)
@@ -276,7 +328,10 @@ class Simulation:
                      for f, ri in zip(force_flu, r))
 
     def advance(self) -> None:
-        """Integrate one frame (4 RK4 steps of 1 ms) with the command held."""
+        """Integrate one frame (4 RK4 steps of 1 ms) with the command held, and the
+        battery over it with the frame's starting rotor power."""
+        if self.battery is not None:
+            self.battery.step(self.rotor_power_w(), FRAME_S)
         x, w, cmd, c, m = self.x, self.omega, self.omega_cmd, self.consts, self.motors
         for _ in range(PHYSICS_STEPS):
             airborne = x[2] > GROUND_Z_M or x[5] != 0.0
@@ -368,8 +423,9 @@ class Stats:
     cpu_start: float = field(default_factory=time.process_time)  # process CPU time [s]
     cpu_end: float = 0.0            # at exit (includes any idle wait's resends: small)
 
-    def summary(self, sim_time_s: float) -> str:
-        """One line: frames, times, real-time factor, counters, microseconds per frame.
+    def summary(self, sim_time_s: float, battery: BatteryReading | None = None) -> str:
+        """One line: frames, times, real-time factor, counters, microseconds per frame,
+        and the battery at the last frame when there is one.
 
         The wall time runs from the clock start to the last frame (not to the exit, which
         may come after an idle wait or a final hold); holds released by an armed answer
@@ -384,7 +440,11 @@ class Stats:
                 f"stale answers dropped {self.stale}, NaN commands {self.nan_commands}, "
                 f"bad datagrams {self.bad_datagrams}, motor cuts {self.motor_cuts}; "
                 f"sim {1e6 * (self.cpu_end - self.cpu_start) / n:.1f} us CPU/frame, "
-                f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits")
+                f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits"
+                + ("" if battery is None else
+                   f"; battery {battery.voltage_v:.2f} V at {battery.current_a:.2f} A, "
+                   f"{battery.consumed_mah:.1f} mAh used, {100 * battery.remaining_frac:.1f} % "
+                   f"left"))
 
 
 class _Shutdown(BaseException):
@@ -476,8 +536,10 @@ def serve(options: ServerOptions) -> int:
         cannot be bound or the truth file cannot be created.
     """
     vehicle = load_vehicle(options.config_dir / "vehicle.toml")
+    battery = load_battery_config(options.config_dir / "vehicle.toml")
     sensors = load_sensor_config(options.sensors, options.config_dir / "sensors.toml")
-    sim = Simulation(vehicle, sensors, options.seed, system_id=1 + options.instance)
+    sim = Simulation(vehicle, sensors, options.seed, system_id=1 + options.instance,
+                     battery=battery)
     stats = Stats()
     try:
         link = _Link(options.port, stats)
@@ -524,7 +586,7 @@ def serve(options: ServerOptions) -> int:
                 sim.write_truth(truth)
             truth.close()
         link.sock.close()
-    log.info("exit (%s): %s", reason, stats.summary(sim.time_usec / 1e6))
+    log.info("exit (%s): %s", reason, stats.summary(sim.time_usec / 1e6, sim.battery_reading()))
     return 0
 
 

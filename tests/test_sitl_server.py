@@ -8,6 +8,7 @@ on pymavlink's ``common`` dialect over a plain UDP socket on 127.0.0.1.
 from __future__ import annotations
 
 import math
+import re
 import signal
 import socket
 import subprocess
@@ -100,6 +101,7 @@ class Frame:
     state: object
     gps: object | None
     order: list[str] = field(default_factory=list)
+    battery: object | None = None
 
     @property
     def euler_frd(self):
@@ -139,9 +141,10 @@ class FakeAutopilot:
         return self.rx.decode(bytearray(data))
 
     def frame(self, timeout: float = 5.0, new_only: bool = True) -> Frame:
-        """The next frame (GPS?, SENSOR, then its STATE). A resent frame already answered is
-        answered again with the last command and skipped, as the real autopilot does."""
-        gps = state = None
+        """The next frame (GPS?, BATTERY?, SENSOR, then its STATE). A resent frame already
+        answered is answered again with the last command and skipped, as the real
+        autopilot does."""
+        gps = state = battery = None
         order = []
         deadline = time.monotonic() + timeout
         while True:
@@ -152,12 +155,14 @@ class FakeAutopilot:
             order.append(name)
             if name == "HIL_GPS":
                 gps = msg
+            elif name == "BATTERY_STATUS":
+                battery = msg
             elif name == "HIL_STATE_QUATERNION":
                 order.pop()  # the truth of a frame already returned or skipped
             elif name == "HIL_SENSOR":
                 if new_only and msg.time_usec == self.last_time and self.last_answer:
                     self.send(self.last_answer)
-                    gps = None
+                    gps = battery = None
                     order = []
                     continue
                 self.last_time = msg.time_usec
@@ -165,7 +170,7 @@ class FakeAutopilot:
                 state = self.recv(max(deadline - time.monotonic(), 0.001))
                 assert state is not None and state.get_type() == "HIL_STATE_QUATERNION"
                 order.append("HIL_STATE_QUATERNION")
-                return Frame(msg.time_usec, msg, state, gps, order)
+                return Frame(msg.time_usec, msg, state, gps, order, battery)
 
     def connect(self) -> Frame:
         """Heartbeat until the first frame comes (the simulator may still be starting)."""
@@ -231,11 +236,13 @@ def test_at_rest_on_the_ground_the_sensors_read_gravity_and_home(sim_factory, au
     # WHEN the first frames come
     frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 30)
     first, later = frames[0], frames[1]
-    # THEN frames go GPS?, SENSOR, STATE every 4 ms of simulated time from 0
-    assert first.order == ["HIL_GPS", "HIL_SENSOR", "HIL_STATE_QUATERNION"]
+    # THEN frames go GPS?, BATTERY?, SENSOR, STATE every 4 ms of simulated time from 0
+    assert first.order == ["HIL_GPS", "BATTERY_STATUS", "HIL_SENSOR", "HIL_STATE_QUATERNION"]
     assert later.order == ["HIL_SENSOR", "HIL_STATE_QUATERNION"]
     assert [f.time_usec for f in frames[:4]] == [0, 4000, 8000, 12000]
     assert frames[25].gps is not None and frames[25].gps.time_usec == 100_000
+    # AND BATTERY_STATUS comes at 10 Hz, in frames 0, 25, 50...
+    assert [k for k, f in enumerate(frames) if f.battery is not None] == [0, 25]
     assert all(f.state.time_usec == f.time_usec for f in frames)
     # AND HIL_SENSOR reads -g on z (FRD), nothing on x/y, no rotation, and ISA pressure
     s = first.sensor
@@ -259,6 +266,14 @@ def test_at_rest_on_the_ground_the_sensors_read_gravity_and_home(sim_factory, au
     assert math.degrees(yaw) == pytest.approx(90.0)
     # (milli-g of standard gravity: 9.8 / 9.80665 = 999.3 mG)
     assert first.state.zacc == -999 and (first.state.lat, first.state.alt) == (g.lat, 488_000)
+    # AND the battery (vehicle.toml: 3S, full, 0.05 ohm, 0.5 A avionics) reads a full
+    # pack under the avionics alone: 3 x 4.2 - 0.5 x 0.05 = 12.575 V, 0.5 A
+    b = first.battery
+    assert (b.id, b.battery_function, b.type) == (
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO)
+    assert b.temperature == 32767 and b.voltages == [12575] + [65535] * 9
+    assert (b.current_battery, b.current_consumed, b.energy_consumed, b.battery_remaining) == (
+        50, 0, 0, 100)
 
 
 # ---------------------------------------------------------------- (b) signs in flight
@@ -290,6 +305,17 @@ def test_full_throttle_climbs(sim_factory, autopilot_factory):
     assert gps.vd < -300 and end.state.vz < -300
     assert end.sensor.zacc == pytest.approx(-4 * 2.98e-6 * (0.9 * 877) ** 2 / 0.468, rel=1e-3)
     assert gps.vn == 0 and gps.ve == 0
+    # AND the battery carries the rotors: P = 4 cQ w^3 = 223.1 W mechanical, 318.8 W
+    # electrical at 70 %; with E = 12.6 V (about 0.3 % used), R = 0.05 ohm, 0.5 A of
+    # avionics, I = P_e / (E - I R) + 0.5 solves to 28.8 A and the pack sags to 11.16 V
+    battery = [f.battery for f in frames if f.battery is not None][-1]
+    w = 0.9 * 877
+    p_e = 4 * 1.14e-7 * w ** 3 / 0.7
+    e, r, ia = 12.6, 0.05, 0.5
+    i = ((e + r * ia) - math.sqrt((e + r * ia) ** 2 - 4 * r * (ia * e + p_e))) / (2 * r)
+    assert battery.current_battery / 100 == pytest.approx(i, rel=0.01)
+    assert battery.voltages[0] / 1000 == pytest.approx(e - i * r, rel=0.01)
+    assert 0 < battery.current_consumed < 10 and battery.battery_remaining == 100
 
 
 def test_rotor_1_faster_than_3_pitches_the_nose_up_and_flies_west(sim_factory, autopilot_factory):
@@ -403,6 +429,9 @@ def test_sigterm_flushes_the_truth_file_and_exits_cleanly(sim_factory, autopilot
     # THEN it exits 0, says why with its counters, and the truth file has one row per frame
     assert code == 0
     assert "exit (SIGTERM): 101 frames" in sim.log
+    # (and the battery at the last frame: 0.5 A of avionics for 0.4 s, 0.06 mAh)
+    assert re.search(r"; battery 12\.5[78] V at 0\.50 A, 0\.1 mAh used, 100\.0 % left$",
+                     [l for l in sim.log.splitlines() if "exit (" in l][-1])
     truth = read_truth(sim.truth)
     assert len(truth["time_s"]) == 101
     assert truth["time_s"][-1] == pytest.approx(0.4)
@@ -491,6 +520,10 @@ def test_disarmed_commands_keep_the_rotors_stopped(sim_factory, autopilot_factor
     assert max(truth["up_m"][disarmed]) == 0.0 and max(truth["armed"][disarmed]) == 0.0
     assert truth["armed"][-1] == 1.0
     assert frames[50].sensor.zacc == pytest.approx(-G, abs=1e-5)
+    # AND disarmed (full controls or not), the battery carries the avionics alone: 0.5 A
+    assert [f.battery.current_battery for f in frames[:50] if f.battery is not None] == [50, 50]
+    exit_line = [l for l in sim.log.splitlines() if "exit (" in l][-1]
+    assert "; battery " in exit_line and "mAh used" in exit_line
 
 
 def test_nan_and_out_of_range_controls_are_made_safe_and_counted(sim_factory, autopilot_factory):
