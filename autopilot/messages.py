@@ -6,11 +6,13 @@ the simulator link, the one place that knows MAVLink's FRD/NED.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "StateEstimate", "Setpoint"]
+__all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "BatterySample", "StateEstimate",
+           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S"]
 
 Vec3 = tuple[float, float, float]
 
@@ -58,6 +60,66 @@ class GpsFix:
     epv_m: float
     fix_type: int
     satellites: int
+
+
+@dataclass(frozen=True)
+class BatterySample:
+    """The flight battery as its power monitor measured it at `time_s` [s].
+
+    voltage_v: pack terminal voltage [V]; current_a: current drawn [A]; consumed_mah:
+    charge drawn since start [mAh]; remaining_frac: charge left [0..1]; energy_j: energy
+    drawn since start [J]. NaN where the monitor does not say.
+    """
+
+    time_s: float
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    remaining_frac: float
+    energy_j: float = math.nan
+
+
+#: A sensor whose newest sample (and, for the aiding sensors, newest sample the
+#: estimator accepted) is older than this is unhealthy [s, simulated clock]. IMU 250 Hz,
+#: magnetometer and barometer 50 Hz, GPS 10 Hz (the estimators' own GPS timeout).
+SENSOR_TIMEOUT_S = {"imu": 0.1, "mag": 0.5, "baro": 0.5, "gps": 1.0}
+
+
+def _within(t_s: float, then_s: float | None, timeout_s: float) -> bool:
+    return then_s is not None and t_s - then_s < timeout_s
+
+
+@dataclass(frozen=True)
+class SensorHealth:
+    """Which sensors the estimator is being fed and is using, at `time_s` [s].
+
+    gyro, accel: the IMU's newest sample is fresh and finite. mag, baro, gps: the newest
+    sample is fresh AND the estimator has accepted one of them within the same timeout
+    (`SENSOR_TIMEOUT_S`): a sensor it does not use yet (before initialisation) or whose
+    every measurement its innovation gate has refused for that long is unhealthy.
+    """
+
+    time_s: float
+    gyro: bool
+    accel: bool
+    mag: bool
+    baro: bool
+    gps: bool
+
+    @classmethod
+    def assess(cls, t_s: float, imu: "ImuSample | None", mag_s: float | None,
+               baro_s: float | None, gps_s: float | None, mag_used_s: float | None,
+               baro_used_s: float | None, gps_used_s: float | None) -> "SensorHealth":
+        """From the times [s] of the newest samples (None: never) and of the newest
+        accepted ones (`*_used_s`), at time `t_s` [s]."""
+        to = SENSOR_TIMEOUT_S
+        imu_fresh = imu is not None and _within(t_s, imu.time_s, to["imu"])
+        gyro = imu_fresh and all(math.isfinite(v) for v in imu.gyro_rad_s)
+        accel = imu_fresh and all(math.isfinite(v) for v in imu.accel_m_s2)
+        return cls(t_s, gyro, accel,
+                   _within(t_s, mag_s, to["mag"]) and _within(t_s, mag_used_s, to["mag"]),
+                   _within(t_s, baro_s, to["baro"]) and _within(t_s, baro_used_s, to["baro"]),
+                   _within(t_s, gps_s, to["gps"]) and _within(t_s, gps_used_s, to["gps"]))
 
 
 @dataclass(frozen=True)

@@ -1,33 +1,72 @@
 # telemetry.py - the messages a ground station sees, built from estimate and reference
 """Telemetry messages in MAVLink's frames (NED/FRD), scheduled on the simulated clock.
 
+Pure functions ``f(mav, ...) -> message`` (``mav`` the link's pymavlink encoder; the
+caller sends), each message's fields and units as MAVLink's common.xml defines them.
 Conversions go through ``autopilot.vehicle.frames``; geodetic positions through pymap3d
-about the estimator's origin.
+about the estimator's origin. `StreamSchedule` says which streams are due; its rates can
+be changed per stream (SET_MESSAGE_INTERVAL), `STREAM_IDS` maps message ids to streams.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 
 import pymap3d
 
 from autopilot.control.trajectory import FlatOutput
 from autopilot.links.mavlink import mavlink
-from autopilot.messages import StateEstimate
-from autopilot.vehicle.frames import enu_to_ned, euler_enu_flu_to_ned_frd, flu_to_frd
+from autopilot.messages import BatterySample, GpsFix, SensorHealth, StateEstimate
+from autopilot.vehicle.frames import (enu_to_ned, euler_enu_flu_to_ned_frd, flu_to_frd,
+                                      quat_enu_flu_to_ned_frd)
 
-__all__ = ["StreamSchedule", "DEFAULT_RATES_HZ", "attitude", "local_position",
+__all__ = ["StreamSchedule", "DEFAULT_RATES_HZ", "STREAM_IDS", "attitude", "local_position",
            "position_target", "global_position", "gps_global_origin", "home_position",
-           "sys_status", "extended_sys_state", "heartbeat"]
+           "sys_status", "extended_sys_state", "heartbeat", "gps_raw_int",
+           "attitude_quaternion", "vfr_hud", "battery_status", "charge_state",
+           "autopilot_version", "message_interval", "firmware_version", "vehicle_uid",
+           "CAPABILITIES", "FLIGHT_SW_VERSION", "BATTERY_TIMEOUT_S", "BATTERY_THRESHOLDS"]
 
 #: Stream rates on the simulated clock [Hz]. 25 Hz is enough to measure a flight to
 #: well below a millimetre (positions come with velocities: Hermite interpolation),
-#: and in lockstep at 20x every message costs both ends CPU.
+#: and in lockstep at 8-20x every message costs both ends CPU, so the rest is modest:
+#: ATTITUDE_QUATERNION says what ATTITUDE does (10 Hz), GPS_RAW_INT at half the
+#: receiver's 10 Hz, VFR_HUD at QGroundControl's usual 4 Hz, BATTERY_STATUS 1 Hz.
 DEFAULT_RATES_HZ = {
     "ATTITUDE": 25.0, "LOCAL_POSITION_NED": 25.0, "POSITION_TARGET_LOCAL_NED": 25.0,
     "GLOBAL_POSITION_INT": 10.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 1.0, "GPS_GLOBAL_ORIGIN": 1.0, "MISSION_CURRENT": 1.0,
-    "NAMED_VALUE_FLOAT": 1.0,
+    "NAMED_VALUE_FLOAT": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE_QUATERNION": 10.0,
+    "VFR_HUD": 4.0, "BATTERY_STATUS": 1.0,
 }
+
+#: MAVLink message id -> stream name, for SET_MESSAGE_INTERVAL / MESSAGE_INTERVAL: every
+#: stream is named after its message.
+STREAM_IDS: dict[int, str] = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name
+                              for name in DEFAULT_RATES_HZ}
+
+#: The project's version (pyproject.toml), for AUTOPILOT_VERSION.
+FLIGHT_SW_VERSION = (0, 1, 0)
+
+#: What AUTOPILOT_VERSION claims, and nothing more: missions as MISSION_ITEM (legacy,
+#: accepted) and MISSION_ITEM_INT, COMMAND_INT, parameters byte-wise (all REAL32, for
+#: which byte-wise and C-cast are the same bytes), SET_POSITION_TARGET_LOCAL_NED, and
+#: MAVLink 2. No FTP, terrain, fence or rally.
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+#: A battery sample older than this makes the battery unhealthy in SYS_STATUS [s]
+#: (the simulator sends one every 0.1 s).
+BATTERY_TIMEOUT_S = 1.0
+#: Remaining-charge thresholds of MAV_BATTERY_CHARGE_STATE LOW, CRITICAL, EMERGENCY:
+#: PX4's defaults (BAT_LOW_THR 0.15, BAT_CRIT_THR 0.07, BAT_EMERGEN_THR 0.05).
+BATTERY_THRESHOLDS = (0.15, 0.07, 0.05)
+
+_UINT16_MAX, _INT16_MAX, _INT32_MAX = 65535, 32767, 2**31 - 1
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -40,11 +79,43 @@ _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
 
 
 class StreamSchedule:
-    """Which streams are due at simulated time t: each at its own rate, no drift."""
+    """Which streams are due at simulated time t: each at its own rate, no drift.
+
+    Each stream runs on its own grid, multiples of its period from t = 0. `set_interval`
+    changes a stream's period (or turns it off, or back to its default); a changed
+    stream is due at the next `due` call and then on its new grid.
+    """
 
     def __init__(self, rates_hz: dict[str, float]):
-        self.period_s = {name: 1.0 / hz for name, hz in rates_hz.items() if hz > 0}
+        self.default_period_s = {name: (1.0 / hz if hz > 0 else None)
+                                 for name, hz in rates_hz.items()}
+        self.period_s = {name: p for name, p in self.default_period_s.items() if p is not None}
         self.next_s = {name: 0.0 for name in self.period_s}
+
+    def set_interval(self, name: str, interval_s: float | None) -> None:
+        """Send stream `name` every `interval_s` seconds (simulated); None: at its
+        default rate; 0 or negative: not at all.
+
+        Raises KeyError for a stream the schedule does not know, ValueError for NaN.
+        """
+        if name not in self.default_period_s:
+            raise KeyError(f"no stream {name!r}")
+        if interval_s is not None and math.isnan(interval_s):
+            raise ValueError(f"interval of {name} is NaN")
+        period = (self.default_period_s[name] if interval_s is None
+                  else (interval_s if interval_s > 0 else None))
+        if period is None or math.isinf(period):
+            self.period_s.pop(name, None)
+            self.next_s.pop(name, None)
+            return
+        self.period_s[name] = period
+        self.next_s[name] = 0.0   # due at the next call, then on the new grid
+
+    def interval_s(self, name: str) -> float | None:
+        """The stream's current period [s], None when it is off (KeyError: unknown)."""
+        if name not in self.default_period_s:
+            raise KeyError(f"no stream {name!r}")
+        return self.period_s.get(name)
 
     def due(self, t_s: float) -> list[str]:
         names = []
@@ -114,12 +185,196 @@ def home_position(mav, origin, home_enu_m, t_s: float):
                                     int(t_s * 1e6))
 
 
-def sys_status(mav, healthy: bool, armed: bool, drop_rate_comm: int = 0):
+_SENSOR_BITS = (("gyro", mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO),
+                ("accel", mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL),
+                ("mag", mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG),
+                ("baro", mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE),
+                ("gps", mavlink.MAV_SYS_STATUS_SENSOR_GPS))
+_AHRS = mavlink.MAV_SYS_STATUS_AHRS
+_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+
+
+def _sensor_bits(sensors: SensorHealth) -> int:
+    return sum(bit for name, bit in _SENSOR_BITS if getattr(sensors, name))
+
+
+def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
+               battery: BatterySample | None = None, drop_rate_comm: int = 0):
+    """SYS_STATUS: which sensors and controllers are present, enabled and healthy.
+
+    Parameters
+    ----------
+    sensors : SensorHealth or None
+        Gyro, accelerometer, magnetometer, absolute pressure and GPS, each present and
+        enabled always, healthy as `sensors` says (fresh and in use by the estimator:
+        ``estimator.sensor_health(t)``). None: all five healthy iff `healthy`.
+    healthy : bool
+        The estimate is fit to fly on: MAV_SYS_STATUS_AHRS healthy (present and
+        enabled always).
+    armed : bool
+        The control bits (rate, attitude, altitude, position control, motor outputs)
+        are present and healthy always, enabled while armed.
+    battery : BatterySample, optional
+        The newest battery measurement: voltage_battery [mV], current_battery [cA],
+        battery_remaining [%] (else UINT16_MAX, -1, -1, "not sent"), and
+        MAV_SYS_STATUS_SENSOR_BATTERY present and enabled, healthy while the sample is
+        fresh (less than `BATTERY_TIMEOUT_S` older than ``sensors.time_s``; without
+        `sensors`, always) and the charge above PX4's critical threshold.
+    drop_rate_comm : int
+        Dropped packets [c%].
+    """
     control = _CONTROL if armed else 0
-    present = _SENSORS | _CONTROL
-    health = (_SENSORS if healthy else 0) | _CONTROL
-    return mav.sys_status_encode(present, _SENSORS | control, health, 0, 0, -1, -1,
-                                 drop_rate_comm, 0, 0, 0, 0, 0)
+    sensor_health = (_SENSORS if healthy else 0) if sensors is None else _sensor_bits(sensors)
+    present = _SENSORS | _CONTROL | _AHRS
+    enabled = _SENSORS | _AHRS | control
+    health = sensor_health | _CONTROL | (_AHRS if healthy else 0)
+    voltage_mv, current_ca, remaining = _UINT16_MAX, -1, -1
+    if battery is not None:
+        present |= _BATTERY
+        enabled |= _BATTERY
+        fresh = sensors is None or sensors.time_s - battery.time_s < BATTERY_TIMEOUT_S
+        if fresh and charge_state(battery) in (mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+                                               mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
+                                               mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED):
+            health |= _BATTERY
+        voltage_mv = _int_or(battery.voltage_v * 1000.0, 0, _UINT16_MAX - 1, _UINT16_MAX)
+        current_ca = _int_or(battery.current_a * 100.0, -1, _INT16_MAX, -1)
+        remaining = _int_or(battery.remaining_frac * 100.0, 0, 100, -1)
+    return mav.sys_status_encode(present, enabled, health, 0, voltage_mv, current_ca,
+                                 remaining, drop_rate_comm, 0, 0, 0, 0, 0)
+
+
+def _int_or(v: float, lo: int, hi: int, unknown: int) -> int:
+    """round(v) clamped into [lo, hi]; `unknown` for NaN."""
+    if v != v:
+        return unknown
+    if math.isinf(v):
+        return hi if v > 0 else lo
+    i = round(v)
+    return lo if i < lo else (hi if i > hi else i)
+
+
+def gps_raw_int(mav, fix: GpsFix):
+    """GPS_RAW_INT: the last fix the autopilot received, as the receiver gave it.
+
+    lat/lon [degE7], alt [mm MSL], vel ground speed [cm/s], cog [cdeg 0..35999;
+    UINT16_MAX below 5 mm/s, no course], fix_type, satellites_visible. eph/epv are
+    dilutions of precision (HDOP/VDOP x 100): not known here, so UINT16_MAX; the
+    receiver's stated accuracy goes where the spec puts it, h_acc/v_acc [mm].
+    alt_ellipsoid, vel_acc, hdg_acc, yaw: 0 (not known; yaw 0 = no GPS yaw).
+    time_usec: when it arrived, on the simulated clock [us].
+    """
+    ve, vn, _ = fix.velocity_enu_m_s
+    speed = math.hypot(ve, vn)
+    cog = (_UINT16_MAX if speed < 0.005
+           else round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000)
+    return mav.gps_raw_int_encode(
+        max(0, round(fix.time_s * 1e6)), fix.fix_type, round(fix.lat_deg * 1e7),
+        round(fix.lon_deg * 1e7), round(fix.alt_m * 1000.0), _UINT16_MAX, _UINT16_MAX,
+        _int_or(speed * 100.0, 0, _UINT16_MAX - 1, _UINT16_MAX), cog,
+        _int_or(fix.satellites, 0, 254, 255), 0,
+        _int_or(fix.eph_m * 1000.0, 0, 2**32 - 1, 0), _int_or(fix.epv_m * 1000.0, 0, 2**32 - 1, 0),
+        0, 0, 0)
+
+
+def attitude_quaternion(mav, est: StateEstimate):
+    """ATTITUDE_QUATERNION: body FRD -> NED (w, x, y, z), body rates FRD [rad/s];
+    repr_offset_q zeros (not supported)."""
+    w, x, y, z = quat_enu_flu_to_ned_frd(est.quaternion)
+    p, q, r = flu_to_frd(est.rates_rad_s)
+    return mav.attitude_quaternion_encode(_ms(est.time_s), w, x, y, z, p, q, r, [0.0] * 4)
+
+
+def vfr_hud(mav, est: StateEstimate, origin, throttle_frac: float):
+    """VFR_HUD: airspeed = groundspeed (no wind, horizontal [m/s]), heading [deg,
+    0..359, 0 = north], throttle [%, 0..100] = `throttle_frac` (the mean rotor command,
+    0..1) x 100, alt [m MSL] of the estimate about `origin` (lat, lon [deg], alt
+    [m AMSL]: send once the origin is set), climb [m/s, up positive]."""
+    ve, vn, vu = est.velocity_m_s
+    speed = math.hypot(ve, vn)
+    heading = round(math.degrees(euler_enu_flu_to_ned_frd(*est.euler_rad)[2])) % 360
+    throttle = _int_or(throttle_frac * 100.0, 0, 100, 0)
+    alt = _geodetic(origin, est.position_m)[2]
+    return mav.vfr_hud_encode(speed, speed, heading, throttle, alt, vu)
+
+
+def charge_state(sample: BatterySample) -> int:
+    """MAV_BATTERY_CHARGE_STATE of the remaining charge, PX4's default thresholds
+    (`BATTERY_THRESHOLDS`); UNDEFINED when the remaining charge is unknown."""
+    left = sample.remaining_frac
+    if left != left:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED
+    low, critical, emergency = BATTERY_THRESHOLDS
+    if left <= emergency:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+    if left <= critical:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
+    if left <= low:
+        return mavlink.MAV_BATTERY_CHARGE_STATE_LOW
+    return mavlink.MAV_BATTERY_CHARGE_STATE_OK
+
+
+def battery_status(mav, sample: BatterySample, battery_id: int = 0):
+    """BATTERY_STATUS of the vehicle's own battery (the simulator's measurement relayed):
+    id `battery_id`, all functions, LiPo, temperature unknown (INT16_MAX), the pack
+    voltage in voltages[0] [mV] (cells not measured; above 65.534 V the rest in the next
+    entry, as the spec says), the others UINT16_MAX; current [cA], consumed [mAh],
+    energy [hJ], remaining [%] (-1 for each unknown); time_remaining 0 (no estimate),
+    charge_state from the remaining charge (`charge_state`)."""
+    mv = _int_or(sample.voltage_v * 1000.0, 0, 2 * (_UINT16_MAX - 1), -1)
+    voltages = [_UINT16_MAX] * 10
+    if mv >= 0:
+        voltages[0] = min(mv, _UINT16_MAX - 1)
+        if mv > voltages[0]:
+            voltages[1] = mv - voltages[0]
+    return mav.battery_status_encode(
+        battery_id, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+        _INT16_MAX, voltages, _int_or(sample.current_a * 100.0, -1, _INT16_MAX, -1),
+        _int_or(sample.consumed_mah, 0, _INT32_MAX, -1),
+        _int_or(sample.energy_j * 0.01, 0, _INT32_MAX, -1),
+        _int_or(sample.remaining_frac * 100.0, 0, 100, -1), 0, charge_state(sample),
+        [0, 0, 0, 0], mavlink.MAV_BATTERY_MODE_UNKNOWN, 0)
+
+
+def firmware_version(major: int, minor: int, patch: int,
+                     kind: int = mavlink.FIRMWARE_VERSION_TYPE_DEV) -> int:
+    """A version as AUTOPILOT_VERSION.flight_sw_version encodes it (PX4's way):
+    major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE."""
+    for part in (major, minor, patch, kind):
+        if not 0 <= part <= 255:
+            raise ValueError(f"version part {part} does not fit a byte")
+    return major << 24 | minor << 16 | patch << 8 | kind
+
+
+def vehicle_uid(system_id: int) -> int:
+    """A stable, nonzero 64-bit id for the vehicle with MAVLink system id `system_id`
+    (the same every run: BLAKE2b of the project name and the id)."""
+    digest = hashlib.blake2b(f"quadpilot:{system_id}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") or 1
+
+
+def autopilot_version(mav, system_id: int, capabilities: int = CAPABILITIES,
+                      uid: int | None = None,
+                      version: tuple[int, int, int] = FLIGHT_SW_VERSION):
+    """AUTOPILOT_VERSION of the vehicle with MAVLink system id `system_id`:
+    `capabilities` (MAV_PROTOCOL_CAPABILITY bits, `CAPABILITIES`), flight_sw_version
+    `version` as a development build (`firmware_version`), uid ``vehicle_uid(system_id)``
+    unless given; the other versions, board, vendor and product 0, the custom versions
+    and uid2 zeros (so the uid is the one to use)."""
+    return mav.autopilot_version_encode(
+        capabilities, firmware_version(*version), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+        vehicle_uid(system_id) if uid is None else uid, [0] * 18)
+
+
+def message_interval(mav, msg_id: int, interval_s: float | None):
+    """MESSAGE_INTERVAL of message `msg_id`: `interval_s` [s] (what
+    ``StreamSchedule.interval_s`` says) sent in microseconds; None (the stream is off)
+    as -1. (0, "not available", is for a message that is no stream: pass 0.0.)"""
+    if interval_s is None:
+        us = -1
+    else:
+        us = 0 if interval_s <= 0 else max(1, min(_INT32_MAX, round(interval_s * 1e6)))
+    return mav.message_interval_encode(msg_id, us)
 
 
 def extended_sys_state(mav, landed_state: int):

@@ -24,7 +24,8 @@ import pymap3d
 from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
-from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
+from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
+                                 StateEstimate)
 from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_euler, wrap_pi
 
 __all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_complementary_config"]
@@ -132,6 +133,7 @@ class ComplementaryEstimator:
         self._baro_offset_m: float | None = None
         self._last_baro: BaroSample | None = None
         self._last_mag: MagSample | None = None
+        self._last_imu: ImuSample | None = None
         self._still = StillAverage(config.init_time_s)
 
     @property
@@ -165,6 +167,7 @@ class ComplementaryEstimator:
     # -- prediction ------------------------------------------------------------------
     def predict(self, imu: ImuSample) -> None:
         """Propagate with one IMU sample (held since the previous one)."""
+        self._last_imu = imu
         self._rates = imu.gyro_rad_s
         if not self.initialised:
             self._try_initialise(imu)
@@ -230,6 +233,18 @@ class ComplementaryEstimator:
         self._q = euler_to_quat(roll, pitch, yaw + step)
 
     # -- output ----------------------------------------------------------------------
+    def sensor_health(self, t_s: float | None = None) -> SensorHealth:
+        """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
+        sample's time): see `SensorHealth`. No gates here: once initialised, every
+        sample is used, so fresh is healthy."""
+        imu = self._last_imu
+        if t_s is None:
+            t_s = imu.time_s if imu is not None else 0.0
+        gps, baro, mag = self._last_gps, self._last_baro, self._last_mag
+        times = (mag and mag.time_s, baro and baro.time_s, gps and gps.time_s)
+        used = times if self.initialised else (None, None, None)
+        return SensorHealth.assess(t_s, imu, *times, *used)
+
     def estimate(self) -> StateEstimate:
         t = self._time_s if self._time_s is not None else 0.0
         if not self.initialised:

@@ -28,6 +28,7 @@ Measurement updates are scalar and sequential (no matrix inverse); each group
 (GPS horizontal position, vertical, velocity, baro, heading) is gated as a whole on
 its per-axis innovation test ratio y^2 / (gate^2 S), as EKF2 does; rejected groups are
 counted. A horizontal position rejected for `gps_reset_timeout_s` is reset to the GPS.
+Each group also keeps the time of its last accepted fusion, which `sensor_health` reports.
 """
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
 from autopilot.estimation.lowpass import LowPass2p
-from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample, StateEstimate
+from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
+                                 StateEstimate)
 from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_euler,
                                       quat_to_rotation, wrap_pi)
 
@@ -122,13 +124,16 @@ class NominalState:
 @dataclass
 class FusionStats:
     """Per measurement group: fusions accepted and rejected, and the summed normalised
-    innovation squared (NIS) and its degrees of freedom over the accepted ones."""
+    innovation squared (NIS) and its degrees of freedom over the accepted ones;
+    last_accepted_s: filter time of the newest accepted fusion [s] (None: none yet; the
+    initialisation counts as one for every group)."""
 
     accepted: int = 0
     rejected: int = 0
     nis_sum: float = 0.0
     nis_dof: int = 0
     last_test_ratio: float = 0.0
+    last_accepted_s: float | None = None
 
 
 def _field_bearing(R, mag: MagSample) -> tuple[float, float]:
@@ -243,6 +248,8 @@ class Ekf:
         self._history.clear()
         self._record()
         self._last_position_fusion_s = imu.time_s
+        for stats in self.stats.values():   # the initialisation used every sensor
+            stats.last_accepted_s = imu.time_s
 
     def _correlate_attitude_with_accel_bias(self, f, sigma_yaw: float) -> None:
         """The attitude's initial uncertainty, as it really is: the level taken from the
@@ -436,6 +443,7 @@ class Ekf:
         for h, y, r in rows:
             nis += self._fuse_scalar(h, y, r)
         stats.accepted += 1
+        stats.last_accepted_s = self._time_s
         stats.nis_sum += nis
         stats.nis_dof += len(rows)
         self._inject()
@@ -557,6 +565,21 @@ class Ekf:
         self._fuse_group("mag", [(h, y, sigma * sigma)], self.config.mag_gate_sigma)
 
     # -- output --------------------------------------------------------------------------
+    def sensor_health(self, t_s: float | None = None) -> SensorHealth:
+        """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
+        sample's time): see `SensorHealth`. The GPS counts as used while all three of
+        its groups (horizontal, vertical, velocity) pass their gates within the timeout."""
+        imu = self._last_imu
+        if t_s is None:
+            t_s = imu.time_s if imu is not None else 0.0
+        st = self.stats
+        gps_used = [st[k].last_accepted_s for k in ("gps_hpos", "gps_vpos", "gps_vel")]
+        gps_used_s = None if None in gps_used else min(gps_used)
+        gps, baro, mag = self._last_gps, self._last_baro, self._last_mag
+        return SensorHealth.assess(
+            t_s, imu, mag and mag.time_s, baro and baro.time_s, gps and gps.time_s,
+            st["mag"].last_accepted_s, st["baro"].last_accepted_s, gps_used_s)
+
     def estimate(self) -> StateEstimate:
         t = self._time_s if self._time_s is not None else 0.0
         euler = quat_to_euler(self._q)

@@ -1,21 +1,24 @@
 # sim_link.py - the simulator link: PX4's HIL messages in, HIL_ACTUATOR_CONTROLS out
 """UDP link to a simulator that speaks PX4's simulator MAVLink API.
 
-The boundary: HIL_SENSOR and HIL_GPS become ImuSample, MagSample, BaroSample and GpsFix
-in the paper's frames (body FLU, world ENU) here and nowhere else. Datagrams that do
-not decode are dropped and counted. HIL_STATE_QUATERNION (ground truth) is ignored.
+The boundary: HIL_SENSOR, HIL_GPS and BATTERY_STATUS become ImuSample, MagSample,
+BaroSample, GpsFix and BatterySample in the paper's frames (body FLU, world ENU) here
+and nowhere else. HIL_GPS and BATTERY_STATUS come before the HIL_SENSOR that closes
+their frame and are attached to it. Datagrams that do not decode are dropped and
+counted. HIL_STATE_QUATERNION (ground truth) is ignored.
 """
 from __future__ import annotations
 
+import math
 import socket
 import time
 from dataclasses import dataclass
 
 from autopilot.links.mavlink import encoder, mavlink
-from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
+from autopilot.messages import BaroSample, BatterySample, GpsFix, ImuSample, MagSample
 from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
 
-__all__ = ["SimFrame", "SimDecoder", "SimLink", "parse_sim_url"]
+__all__ = ["SimFrame", "SimDecoder", "SimLink", "parse_sim_url", "battery_voltage_v"]
 
 _ACCEL_BITS = 0x7
 _MAG_BITS = 0x1C0
@@ -23,6 +26,8 @@ _BARO_BITS = 0x200 | 0x800  # abs_pressure and pressure_alt
 _MSG_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _MSG_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
 _MSG_TRUTH = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+_MSG_BATTERY = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
+_UINT16_MAX = 65535
 
 
 @dataclass(frozen=True)
@@ -30,6 +35,8 @@ class SimFrame:
     """One sensor frame: everything the simulator sent for `time_usec`.
 
     received_ns: perf_counter_ns() when its datagram was read, before decoding.
+    battery: the frame's BATTERY_STATUS, if it carried one (the simulator sends it at
+    its own rate, 10 Hz by default), stamped with the frame's time.
     """
 
     time_usec: int
@@ -38,6 +45,7 @@ class SimFrame:
     mag: MagSample | None
     baro: BaroSample | None
     gps: GpsFix | None
+    battery: BatterySample | None = None
 
 
 def parse_sim_url(url: str) -> tuple[str, int]:
@@ -59,6 +67,27 @@ def _gps(m, t: float) -> GpsFix:
     return GpsFix(t, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
                   ned_to_enu((m.vn * 0.01, m.ve * 0.01, m.vd * 0.01)),
                   m.eph * 0.01, m.epv * 0.01, m.fix_type, m.satellites_visible)
+
+
+def battery_voltage_v(m) -> float:
+    """Pack voltage [V] of a BATTERY_STATUS: the sum of its cell entries (voltages[0..9]
+    but UINT16_MAX, voltages_ext but 0), so the pack voltage alone in voltages[0], the
+    same split over more entries above 65.534 V, or per-cell voltages all read right;
+    NaN when no entry is set."""
+    cells = [v for v in m.voltages if v != _UINT16_MAX]
+    cells += [v for v in (getattr(m, "voltages_ext", None) or ()) if v]
+    return sum(cells) * 1e-3 if cells else math.nan
+
+
+def _battery(m) -> tuple[float, float, float, float, float]:
+    """(voltage [V], current [A], consumed [mAh], remaining [0..1], energy [J]) of a
+    BATTERY_STATUS; NaN for each "not provided" (-1)."""
+    nan = math.nan
+    return (battery_voltage_v(m),
+            m.current_battery * 0.01 if m.current_battery != -1 else nan,
+            float(m.current_consumed) if m.current_consumed != -1 else nan,
+            m.battery_remaining * 0.01 if m.battery_remaining != -1 else nan,
+            m.energy_consumed * 100.0 if m.energy_consumed != -1 else nan)
 
 
 class SimLink:
@@ -125,6 +154,7 @@ class SimDecoder:
         self.mav = mav or encoder(0)
         self.malformed = 0      # datagrams (or their tails) that did not decode
         self._pending_gps: GpsFix | None = None
+        self._pending_battery: tuple | None = None
 
     def decode(self, data: bytes, received_ns: int = 0) -> SimFrame | None:
         """The frame a datagram closes, if any (a datagram may hold several messages)."""
@@ -153,13 +183,20 @@ class SimDecoder:
         if mid == _MSG_GPS:
             self._pending_gps = _gps(m, m.time_usec * 1e-6)
             return None
+        if mid == _MSG_BATTERY:
+            self._pending_battery = _battery(m)
+            return None
         if mid != _MSG_SENSOR:
             return None
         t = m.time_usec * 1e-6
         bits = m.fields_updated
         gps, self._pending_gps = self._pending_gps, None
+        battery = self._pending_battery
+        if battery is not None:
+            self._pending_battery = None
+            battery = BatterySample(t, *battery)
         return SimFrame(
             m.time_usec, received_ns, _imu(m, t),
             MagSample(t, frd_to_flu((m.xmag, m.ymag, m.zmag))) if bits & _MAG_BITS else None,
             BaroSample(t, m.pressure_alt, m.abs_pressure) if bits & _BARO_BITS else None,
-            gps)
+            gps, battery)
