@@ -1,9 +1,14 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--instance N]"""
+[--instance N] [--params FILE]
+
+Parameters set from a ground station persist in --params (default: one file per instance
+under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
+give every value the file does not."""
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from pathlib import Path
@@ -14,7 +19,14 @@ from autopilot.control.config import load_controller
 from autopilot.control.lqr import UnstableLoopError
 from autopilot.estimation.select import ESTIMATORS, load_estimator_config
 from autopilot.links.gcs_link import default_gcs_urls
+from autopilot import parameters
 from autopilot.vehicle.params import load_vehicle
+
+
+def default_params_path(instance: int) -> Path:
+    """Where instance N keeps its parameters: a per-user state folder, as a tool does."""
+    state = os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state"
+    return Path(state) / "quadpilot" / f"instance_{instance}" / "params.txt"
 
 
 def main(argv=None) -> int:
@@ -32,20 +44,33 @@ def main(argv=None) -> int:
                         help="estimator to fly on (default: estimator.toml's type)")
     parser.add_argument("--instance", type=int, default=0,
                         help="vehicle instance N: system id N+1, ports as PX4 SITL")
+    parser.add_argument("--params", type=Path, default=None, metavar="FILE",
+                        help="persisted parameters, NAME VALUE lines (default: "
+                             "~/.local/state/quadpilot/instance_N/params.txt)")
     args = parser.parse_args(argv)
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
+    params_path = args.params or default_params_path(args.instance)
+    persisted: dict[str, float] = {}
     try:
+        defaults = parameters.defaults(args.config)
+        persisted, warnings = parameters.load(params_path)
+        for warning in warnings:
+            print(f"autopilot: {warning}", file=sys.stderr)
+        values = {**defaults, **persisted}
         cfg = AutopilotConfig(
-            vehicle=load_vehicle(args.config / "vehicle.toml"),
-            controller=load_controller(args.config / "controller.toml"),
+            vehicle=parameters.vehicle_params(load_vehicle(args.config / "vehicle.toml"), values),
+            controller=parameters.controller_config(
+                load_controller(args.config / "controller.toml"), values),
             estimator=load_estimator_config(args.config / "estimator.toml", args.estimator),
             sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
-            system_id=args.instance + 1)
+            system_id=args.instance + 1,
+            param_defaults=defaults, params_persisted=persisted, params_path=params_path)
         autopilot = Autopilot(cfg)
     except (ConfigError, UnstableLoopError, ValueError) as e:
-        print(f"autopilot: {e}", file=sys.stderr)
+        where = f" (with the parameters in {params_path})" if persisted else ""
+        print(f"autopilot: {e}{where}", file=sys.stderr)
         return 2
 
     def stop(*_):
@@ -54,7 +79,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
-          f"ground stations {', '.join(cfg.gcs_urls)}", file=sys.stderr)
+          f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}", file=sys.stderr)
     try:
         autopilot.run()
     finally:

@@ -12,20 +12,26 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from autopilot.commander import Commander
+from autopilot.commander import Commander, command_param
 from autopilot.control.config import ControllerConfig
 from autopilot.control.flatness import setpoint_from_flat
+from autopilot.config import ConfigError
 from autopilot.control.law import design_controller
+from autopilot.control.lqr import UnstableLoopError
 from autopilot.cycle_stats import CycleHistogram
 from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.links.gcs_link import GcsLinks
 from autopilot.links.mavlink import mavlink
 from autopilot.links.sim_link import SimFrame, SimLink
 from autopilot.modes import FlightMode
-from autopilot.mission.executor import MissionDefaults, MissionExecutor
+from autopilot.mission.executor import MissionExecutor
 from autopilot.mission.protocol import CurrentRequested, MissionReplaced, MissionServer
-from autopilot.navigator import Navigator, NavigatorSettings
+from autopilot.navigator import Navigator
+from autopilot.offboard import Refusal, parse_position_target
+from autopilot import parameters
+from autopilot.parameters import ParamServer
 from autopilot import telemetry
 from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import VehicleParams
@@ -45,7 +51,26 @@ class AutopilotConfig:
     sim_url: str
     gcs_urls: list[str]
     system_id: int = 1
-    navigator: NavigatorSettings = field(default_factory=NavigatorSettings)
+    param_defaults: dict[str, float] = field(default_factory=dict)   # every parameter's
+    params_persisted: dict[str, float] = field(default_factory=dict)  # set ones, from the file
+    params_path: Path | None = None          # where PARAM_SETs persist (None: nowhere)
+
+
+#: Commands about messages, answered here (the commander flies; these only report).
+_MESSAGE_COMMANDS = frozenset((
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
+#: What MAV_CMD_REQUEST_MESSAGE can ask for: every stream, and the one-off messages.
+_REQUESTABLE = {**telemetry.STREAM_IDS,
+                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION",
+                mavlink.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT"}
+_WITHOUT_ESTIMATE = {"AUTOPILOT_VERSION", "HEARTBEAT", "MISSION_CURRENT",
+                     "EXTENDED_SYS_STATE"}
+
+
+def _integer(x) -> int | None:
+    v = command_param(x)
+    return None if v is None or v != int(v) else int(v)
 
 
 class Autopilot:
@@ -57,10 +82,14 @@ class Autopilot:
         self.controller, self.design = design_controller(cfg.vehicle, cfg.controller)
         self.mixer = InverseMixer(cfg.vehicle)
         self.estimator = make_estimator(cfg.estimator, cfg.vehicle.gravity_m_s2)
-        self.nav = Navigator(cfg.navigator)
-        self.commander = Commander(self.nav, self._make_executor, self.estimator.name)
         self.sim = SimLink(cfg.sim_url, cfg.system_id)
         self.gcs = GcsLinks(cfg.gcs_urls, cfg.system_id)
+        self.params = ParamServer(self.gcs.mav, cfg.param_defaults, cfg.params_persisted,
+                                  save=cfg.params_path, is_armed=lambda: self.commander.armed)
+        values = self.params.values
+        self.nav = Navigator(parameters.navigator_settings(values))
+        self.commander = Commander(self.nav, self._make_executor, self.estimator.name,
+                                   parameters.commander_settings(values))
         self.missions = MissionServer(self.gcs.mav, system_id=cfg.system_id)
         self.schedule = telemetry.StreamSchedule(telemetry.DEFAULT_RATES_HZ)
         self.cycles = CycleHistogram()
@@ -76,6 +105,11 @@ class Autopilot:
         self._idle = [cfg.vehicle.rotor_speed_min_rad_s / self._omega_max] * 4
         self._mission_link = None
         self._last_seq = None
+        self._last_mission_status = None
+        self.refused_setpoints = 0
+        self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
+        self._gps = None                 # the last GPS fix (GPS_RAW_INT)
+        self._battery = None             # the last battery measurement (BATTERY_STATUS)
         self._estimate = None
         self._reference = None
         self._announced_state = None
@@ -84,7 +118,35 @@ class Autopilot:
                            f"{cfg.controller.rate_hz:g} Hz")
 
     def _make_executor(self, items, origin, home_m):
-        return MissionExecutor(items, origin, home_m, MissionDefaults())
+        return MissionExecutor(items, origin, home_m,
+                               parameters.mission_defaults(self.params.values))
+
+    def _apply_param(self, name: str, value: float) -> str | None:
+        """Put a new parameter value in force, or say why not (the server then keeps the
+        old one). Q, R and the idle speed rebuild the controller or mixer; a "reboot"
+        parameter is only checked here: it takes effect at the next start."""
+        values = {**self.params.values, name: value}
+        try:
+            vehicle = parameters.vehicle_params(self.vehicle, values)
+            controller_cfg = parameters.controller_config(self.cfg.controller, values)
+            redesign = name.startswith("LQR_") and parameters.spec(name).applies != "reboot"
+            design = design_controller(vehicle, controller_cfg) if redesign else None
+        except UnstableLoopError:
+            return f"{name}: loop would be unstable"
+        except ConfigError:
+            return f"{name}: {value:g} cannot fly (rotor limits)"
+        if parameters.spec(name).applies == "reboot":
+            return None
+        if design is not None:
+            self.controller, self.design = design
+            self.cfg.controller = controller_cfg
+        if vehicle != self.vehicle:
+            self.vehicle = self.cfg.vehicle = vehicle
+            self.mixer = InverseMixer(vehicle)
+            self._idle = [vehicle.rotor_speed_min_rad_s / self._omega_max] * 4
+        self.nav.settings = parameters.navigator_settings(values)
+        self.commander.settings = parameters.commander_settings(values)
+        return None
 
     # -- the loop ------------------------------------------------------------------
     def run(self) -> None:
@@ -134,6 +196,9 @@ class Autopilot:
         est.predict(frame.imu)
         if frame.gps is not None:
             est.update_gps(frame.gps)
+            self._gps = frame.gps
+        if frame.battery is not None:
+            self._battery = frame.battery
         if frame.baro is not None:
             est.update_baro(frame.baro)
         if frame.mag is not None:
@@ -182,41 +247,80 @@ class Autopilot:
             if mission.finished and not mission.ends_on_ground \
                     and self.commander.mode is FlightMode.AUTO_MISSION:
                 self.commander.set_mode(FlightMode.AUTO_LOITER, t)
-        if not due:
-            return
-        mav, gcs, cmd = self.gcs.mav, self.gcs, self.commander
-        origin = self.estimator.origin
+        status = self._mission_status()
+        if status != self._last_mission_status:  # MISSION_CURRENT on change, too
+            self._last_mission_status = status
+            due.append("MISSION_CURRENT")
         for name in dict.fromkeys(due):
-            if name == "ATTITUDE":
-                gcs.send(telemetry.attitude(mav, estimate))
-            elif name == "LOCAL_POSITION_NED" and origin is not None:
-                gcs.send(telemetry.local_position(mav, estimate))
-            elif name == "POSITION_TARGET_LOCAL_NED" and cmd.armed and self._reference is not None:
-                gcs.send(telemetry.position_target(mav, t, self._reference))
-            elif name == "GLOBAL_POSITION_INT" and origin is not None:
-                gcs.send(telemetry.global_position(mav, estimate, origin, float(self.nav.home_m[2])))
-            elif name == "SYS_STATUS":
-                gcs.send(telemetry.sys_status(mav, estimate.healthy, cmd.armed))
-            elif name == "EXTENDED_SYS_STATE":
-                gcs.send(telemetry.extended_sys_state(mav, cmd.landed_state))
-            elif name == "HOME_POSITION" and cmd.home_set and origin is not None:
-                gcs.send(telemetry.home_position(mav, origin, self.nav.home_m, t))
-            elif name == "GPS_GLOBAL_ORIGIN" and origin is not None:
-                gcs.send(telemetry.gps_global_origin(mav, origin, t))
-            elif name == "MISSION_CURRENT":
-                gcs.send(self._mission_current())
-            elif name == "NAMED_VALUE_FLOAT":
+            if name == "NAMED_VALUE_FLOAT":
                 self._send_cycle_stats(t)
+                continue
+            msg = self._message(name, t, estimate)
+            if msg is not None:
+                self.gcs.send(msg)
 
-    def _mission_current(self):
-        mission = self.nav.mission
+    def _message(self, name: str, t: float, estimate):
+        """The telemetry message `name` now, or None when there is nothing to say yet."""
+        mav, cmd = self.gcs.mav, self.commander
+        origin = self.estimator.origin
+        if name == "ATTITUDE":
+            return telemetry.attitude(mav, estimate)
+        if name == "ATTITUDE_QUATERNION":
+            return telemetry.attitude_quaternion(mav, estimate)
+        if name == "LOCAL_POSITION_NED":
+            return telemetry.local_position(mav, estimate) if origin is not None else None
+        if name == "POSITION_TARGET_LOCAL_NED":
+            ref = self._reference
+            return telemetry.position_target(mav, t, ref) if cmd.armed and ref is not None \
+                else None
+        if name == "GLOBAL_POSITION_INT":
+            return None if origin is None else telemetry.global_position(
+                mav, estimate, origin, float(self.nav.home_m[2]))
+        if name == "GPS_RAW_INT":
+            return telemetry.gps_raw_int(mav, self._gps) if self._gps is not None else None
+        if name == "VFR_HUD":
+            return None if origin is None else telemetry.vfr_hud(
+                mav, estimate, origin, self._throttle())
+        if name == "BATTERY_STATUS":
+            return telemetry.battery_status(mav, self._battery) \
+                if self._battery is not None else None
+        if name == "SYS_STATUS":
+            return telemetry.sys_status(mav, self.estimator.sensor_health(t), estimate.healthy,
+                                        cmd.armed, self._battery)
+        if name == "EXTENDED_SYS_STATE":
+            return telemetry.extended_sys_state(mav, cmd.landed_state)
+        if name == "HOME_POSITION":
+            return telemetry.home_position(mav, origin, self.nav.home_m, t) \
+                if cmd.home_set and origin is not None else None
+        if name == "GPS_GLOBAL_ORIGIN":
+            return telemetry.gps_global_origin(mav, origin, t) if origin is not None else None
+        if name == "MISSION_CURRENT":
+            return self._mission_current()
+        if name == "HEARTBEAT":
+            return telemetry.heartbeat(mav, cmd.mode.custom_mode, cmd.armed)
+        if name == "AUTOPILOT_VERSION":
+            return telemetry.autopilot_version(mav, self.cfg.system_id)
+        return None
+
+    def _throttle(self) -> float:
+        """Mean rotor command [0..1] of the last answer (VFR_HUD's throttle)."""
+        return sum(self.last_command) / 4.0
+
+    def _mission_status(self) -> tuple[int, int]:
+        """MISSION_CURRENT's (mission_state, mission_mode)."""
+        mission, cmd = self.nav.mission, self.commander
         if mission is None:
-            state = mavlink.MISSION_STATE_NO_MISSION if not self.commander.mission_items \
+            state = mavlink.MISSION_STATE_NO_MISSION if not cmd.mission_items \
                 else mavlink.MISSION_STATE_NOT_STARTED
         else:
             state = mavlink.MISSION_STATE_COMPLETE if mission.finished else \
                 mavlink.MISSION_STATE_ACTIVE
-        return self.missions.mission_current(state)
+        if not cmd.mission_items:
+            return state, 0                          # mode unknown: no mission
+        return state, 1 if cmd.mode is FlightMode.AUTO_MISSION else 2  # 2: not in mission mode
+
+    def _mission_current(self):
+        return self.missions.mission_current(*self._mission_status())
 
     def _send_cycle_stats(self, t: float) -> None:
         ms = int(t * 1000) & 0xFFFFFFFF
@@ -241,6 +345,18 @@ class Autopilot:
                 if msg.target_system not in (0, sysid):
                     continue
                 self._command(link, msg)
+            elif kind.startswith("PARAM_"):
+                replies = self.params.handle(msg, self._apply_param)
+                for name in self.params.pop_changes():
+                    print(f"autopilot: parameter {name} = {self.params.values[name]:g}",
+                          file=sys.stderr)
+                # A SET's answer goes to every link (the spec: other GCSs learn of it too).
+                send = self.gcs.send if kind == "PARAM_SET" else \
+                    (lambda m, link=link: self.gcs.reply(link, m))
+                for reply in replies:
+                    send(reply)
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                self._offboard_setpoint(msg)
             elif kind.startswith("MISSION_"):
                 replies = self.missions.handle(msg, now)
                 if replies:
@@ -251,6 +367,23 @@ class Autopilot:
         if self._mission_link is not None:
             for reply in self.missions.tick(now):
                 self.gcs.reply(self._mission_link, reply)
+
+    def _offboard_setpoint(self, msg) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED: to the commander, or refused with a reason (said
+        once per kind of refusal: a companion streams them at 20 Hz or more)."""
+        if msg.target_system not in (0, self.cfg.system_id):
+            return
+        t = self._estimate.time_s if self._estimate is not None else 0.0
+        setpoint = parse_position_target(msg, t)
+        if isinstance(setpoint, Refusal):
+            self.refused_setpoints += 1
+            key = (setpoint.type_mask, setpoint.coordinate_frame)
+            if key != self._last_refusal:
+                self._last_refusal = key
+                self.commander.say(mavlink.MAV_SEVERITY_WARNING, setpoint.reason)
+            return
+        self._last_refusal = None
+        self.commander.offboard_setpoint(setpoint, t)
 
     def _mission_events(self) -> None:
         """A new mission or a new current item: re-plan a mission in flight from there."""
@@ -272,9 +405,55 @@ class Autopilot:
             params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7,
                       msg.y * 1e-7, msg.z]
         t = self._estimate.time_s if self._estimate is not None else 0.0
-        result = self.commander.handle_command(msg.command, params, t)
+        replies = []
+        if msg.command in _MESSAGE_COMMANDS:
+            result = self._message_command(msg.command, params, t, replies)
+        else:
+            result = self.commander.handle_command(msg.command, params, t)
+        # The ACK first, then what was asked for (MAVLink's message-request order).
         self.gcs.reply(link, self.gcs.mav.command_ack_encode(
             msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        for reply in replies:
+            self.gcs.reply(link, reply)
+
+    def _message_command(self, command: int, params: list[float], t: float,
+                         replies: list) -> int:
+        """SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE and the legacy capabilities request.
+
+        Intervals are on the simulated clock, like every stream. A message id this
+        autopilot does not send is refused (DENIED: the command is known, its id is not).
+        """
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            replies.append(self._message("AUTOPILOT_VERSION", t, self._estimate))
+            return mavlink.MAV_RESULT_ACCEPTED
+        msg_id = _integer(params[0])
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            if msg_id == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:  # param2: whose interval
+                return self._message_command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, params[1:],
+                                             t, replies)
+            name = _REQUESTABLE.get(msg_id)
+            if name is None:
+                return mavlink.MAV_RESULT_DENIED
+            reply = self._message(name, t, self._estimate) if self._estimate is not None \
+                or name in _WITHOUT_ESTIMATE else None
+            if reply is None:  # known, but nothing to say yet (no fix, no home, ...)
+                return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            replies.append(reply)
+            return mavlink.MAV_RESULT_ACCEPTED
+        name = telemetry.STREAM_IDS.get(msg_id)
+        if name is None:
+            return mavlink.MAV_RESULT_DENIED
+        if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            replies.append(telemetry.message_interval(
+                self.gcs.mav, msg_id, self.schedule.interval_s(name)))
+            return mavlink.MAV_RESULT_ACCEPTED
+        interval_us = command_param(params[1])  # SET_MESSAGE_INTERVAL
+        if interval_us is None:
+            return mavlink.MAV_RESULT_DENIED
+        # -1 disables, 0 restores the default rate, > 0 is the interval [us].
+        self.schedule.set_interval(name, None if interval_us == 0 else
+                                   (0.0 if interval_us < 0 else interval_us * 1e-6))
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def close(self) -> None:
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "

@@ -62,9 +62,10 @@ from typing import Sequence
 os.environ.setdefault("MAVLINK20", "1")
 from gcs_scripts import report as rpt  # noqa: E402
 from gcs_scripts.spawn import ChildExited, Children, raise_on_termination, udp_port_free  # noqa: E402
-from gcs_scripts.upload_mission import (DEFAULT_CONNECT, HEARTBEAT_TIMEOUT_S, GcsLink,  # noqa: E402
-                                        LinkError, MissionUploadError, load_mission, mavlink,
-                                        result_name, rows_to_upload, upload_mission)
+from gcs_scripts.link import (DEFAULT_CONNECT, HEARTBEAT_TIMEOUT_S, GcsLink,  # noqa: E402
+                              LinkError, mavlink, result_name)
+from gcs_scripts.upload_mission import (MissionUploadError, load_mission,  # noqa: E402
+                                        rows_to_upload, upload_mission)
 from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
 __all__ = ["CLIMB_PER_LAP_M", "PreparedMission", "prepare_circle_mission", "circle_spec",
@@ -424,14 +425,19 @@ def wait_for_landing(link: GcsLink, recorder: FlightRecorder, timeout_s: float) 
 
 
 def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
-    """The simulator's and the autopilot's command lines for --spawn."""
+    """The simulator's and the autopilot's command lines for --spawn.
+
+    The autopilot keeps its parameters in the output folder: a spawned flight starts
+    from the config files alone (reproducible), whatever an earlier session set.
+    """
     common = ["--config", str(args.config)] if args.config is not None else []
     if args.instance:
         common += ["--instance", str(args.instance)]
     hold = [] if args.hold is None else ["--hold-disarmed-after", f"{args.hold:g}"]
     return [("sitl", [sys.executable, "-m", "sitl", *common, "--sensors", args.sensors,
                       "--seed", str(args.seed), "--truth", str(args.out / "truth.csv"), *hold]),
-            ("autopilot", [sys.executable, "-m", "autopilot", *common])]
+            ("autopilot", [sys.executable, "-m", "autopilot", *common,
+                           "--params", str(args.out / "params.txt")])]
 
 
 def ports_in_use(instance: int) -> list[int]:

@@ -411,18 +411,29 @@ class Stack:
     truth : write OUT/truth.csv (``self.truth_path``).
     start_sim : False starts only the autopilot (``start_sim()`` later): a vehicle whose
         estimator has no data yet.
+    extra_gcs_urls : more ``--gcs`` links for the autopilot, after the test's own
+        GcsClient (e.g. ``["udpout:127.0.0.1:P"]`` for MAVProxy or MAVSDK listening on P).
+    autopilot_args, sim_args : extra command-line arguments for the two children.
+
+    The autopilot keeps its parameters in ``self.params_path`` (in `tmp_path`).
     """
 
     def __init__(self, tmp_path: Path, sensors: str = "perfect", seed: int = 0,
                  truth: bool = True, start_sim: bool = True, name: str = "",
-                 instance: int | None = None, sim_via: "ClockGate | None" = None):
+                 instance: int | None = None, sim_via: "ClockGate | None" = None,
+                 extra_gcs_urls: Sequence[str] = (), autopilot_args: Sequence[str] = (),
+                 sim_args: Sequence[str] = ()):
         self.dir = Path(tmp_path)
         self.sensors, self.seed = sensors, seed
         self.name = name
         self.truth_path = self.dir / f"truth{name}.csv" if truth else None
+        self.params_path = self.dir / f"params{name}.txt"   # never the user's own file
         self._start_sim_now = start_sim
         self.instance = instance
         self.gate = sim_via
+        self.extra_gcs_urls = list(extra_gcs_urls)
+        self.autopilot_args = list(autopilot_args)
+        self.sim_args = list(sim_args)
         self.children = Children(stop_timeout_s=5.0)
         self.gcs: GcsClient | None = None
         self.sim_port: int | None = None
@@ -453,7 +464,9 @@ class Stack:
         sim_port = self.sim_port if self.gate is None else self.gate.start(self.sim_port)
         self.children.start("autopilot", [
             sys.executable, "-m", "autopilot", *instance, "--sim", f"udp:127.0.0.1:{sim_port}",
-            "--gcs", f"udpout:127.0.0.1:{self.gcs.port}"], self.dir / f"autopilot{self.name}.log")
+            "--gcs", f"udpout:127.0.0.1:{self.gcs.port}", "--params", str(self.params_path),
+            *(arg for url in self.extra_gcs_urls for arg in ("--gcs", url)),
+            *self.autopilot_args], self.dir / f"autopilot{self.name}.log")
         self.gcs.wait_heartbeat()
         if self._start_sim_now:
             self.start_sim()
@@ -466,6 +479,7 @@ class Stack:
             argv += ["--instance", str(self.instance)]
         if self.truth_path is not None:
             argv += ["--truth", str(self.truth_path)]
+        argv += self.sim_args
         self.children.start("sitl", argv, self.dir / f"sitl{self.name}.log")
         wait_until(lambda: "clock started" in self.log("sitl"), 20.0,
                    "the simulator to see the autopilot", poll=lambda: self.gcs.recv(0.05))

@@ -30,7 +30,6 @@ from pathlib import Path
 import pytest
 
 from stack import PROJECT, ClockGate, Item, Stack, free_udp_port, mavlink as M, read_truth
-from gcs_scripts.upload_mission import LinkError
 from gcs_scripts import fly_circle
 from autopilot.links.mavlink import mavutil
 

@@ -200,7 +200,7 @@ def test_spawned_children_get_the_documented_command_lines(tmp_path):
     assert (sitl_name, ap_name) == ("sitl", "autopilot")
     assert sitl == [sys.executable, "-m", "sitl", "--sensors", "rtk", "--seed", "4",
                     "--truth", str(tmp_path / "truth.csv"), "--hold-disarmed-after", "3"]
-    assert ap == [sys.executable, "-m", "autopilot"]
+    assert ap == [sys.executable, "-m", "autopilot", "--params", str(tmp_path / "params.txt")]
 
 
 def _free_instance() -> int:
@@ -215,7 +215,8 @@ def test_instance_n_is_passed_to_both_children(tmp_path):
     args = fly_circle.parse_args(["--instance", "2", "--out", str(tmp_path)])
     (_, sitl), (_, ap) = fly_circle.child_commands(args)
     assert sitl[sitl.index("--instance") + 1] == "2"
-    assert ap == [sys.executable, "-m", "autopilot", "--instance", "2"]
+    assert ap == [sys.executable, "-m", "autopilot", "--instance", "2",
+                  "--params", str(tmp_path / "params.txt")]
 
 
 def test_a_taken_simulator_port_stops_the_flight_before_it_starts(tmp_path, capsys):
