@@ -69,7 +69,7 @@ from gcs_scripts.upload_mission import (MissionUploadError, load_mission,  # noq
 from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
 __all__ = ["CLIMB_PER_LAP_M", "PreparedMission", "prepare_circle_mission", "circle_spec",
-           "FlightRecorder", "child_commands", "parse_args", "main"]
+           "FlightRecorder", "child_commands", "read_configs", "parse_args", "main"]
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
 CONFIG_DIR = PROJECT_DIR / "config"
@@ -220,6 +220,12 @@ class FlightRecorder:
         self.est_p.append((m.x, m.y, m.z))
         self.est_v.append((m.vx, m.vy, m.vz))
 
+    def set_loiter(self, item) -> None:
+        """The LOITER_TURNS item flown (its laps are counted about its centre)."""
+        self.loiter_item = item
+        if self.origin is not None:
+            self._circle = circle_spec(item, self.loiter_seq, self.origin)
+
     def _on_GPS_GLOBAL_ORIGIN(self, m) -> None:
         origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         if origin != self.origin:
@@ -227,7 +233,7 @@ class FlightRecorder:
                 self.say(f"GPS_GLOBAL_ORIGIN moved to {origin}: the report uses the last one")
             self.origin = origin
             if self.loiter_item is not None:
-                self._circle = circle_spec(self.loiter_item, self.loiter_seq, origin)
+                self.set_loiter(self.loiter_item)
 
     def _on_NAMED_VALUE_FLOAT(self, m) -> None:
         name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
@@ -445,7 +451,7 @@ def ports_in_use(instance: int) -> list[int]:
     return [p for p in (SIM_PORT + instance, SCRIPT_PORT + instance) if not udp_port_free(p)]
 
 
-def _read_configs(config_dir: Path) -> tuple[dict, list[str]]:
+def read_configs(config_dir: Path) -> tuple[dict, list[str]]:
     configs, notes = {}, []
     for name in ("vehicle", "controller", "estimator", "sensors"):
         path = config_dir / f"{name}.toml"
@@ -604,7 +610,7 @@ def main(argv: Sequence[str] | None = None,
     if telemetry.origin is not None:
         circle = circle_spec(mission.items[mission.loiter_seq], mission.loiter_seq, telemetry.origin)
     analysis = rpt.analyse(truth, telemetry, circle)
-    configs, config_notes = _read_configs(args.config or CONFIG_DIR)
+    configs, config_notes = read_configs(args.config or CONFIG_DIR)
     if not args.spawn:
         notes.append("--connect: seed and sensors are the running simulator's, not known here")
     report = rpt.build_report(

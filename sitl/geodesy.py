@@ -18,7 +18,13 @@ from dataclasses import dataclass
 
 import pymap3d
 
-__all__ = ["Home", "enu_to_geodetic", "geodetic_to_enu", "enu_jacobian", "GeodeticTrack"]
+__all__ = ["Home", "INSTANCE_SPACING_M", "instance_home", "enu_to_geodetic", "geodetic_to_enu",
+           "enu_jacobian", "GeodeticTrack"]
+
+#: Instance N starts N x this East of home, so several vehicles stand side by side (as
+#: PX4's multi-vehicle SITL spawns them apart) and each can fly the 10 m circle about its
+#: own start without crossing another's.
+INSTANCE_SPACING_M = 25.0
 
 Vec3 = tuple[float, float, float]
 
@@ -39,6 +45,14 @@ class Home:
     lat_deg: float
     lon_deg: float
     alt_m: float
+
+
+def instance_home(home: Home, instance: int) -> Home:
+    """Where instance `instance` starts: `INSTANCE_SPACING_M` x N East of `home`, on the
+    same ground height. The instance's local frame is centred there."""
+    if instance == 0:
+        return home
+    return Home(*enu_to_geodetic(INSTANCE_SPACING_M * instance, 0.0, 0.0, home))
 
 
 def enu_to_geodetic(east_m: float, north_m: float, up_m: float, home: Home) -> Vec3:

@@ -44,6 +44,7 @@ import os
 import signal
 import socket
 import time
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -58,7 +59,7 @@ from autopilot.vehicle.params import VehicleParams, load_vehicle
 from sitl.battery import Battery, BatteryConfig, BatteryReading, load_battery_config
 from sitl.dynamics import (GROUND_Z_M, PlantConstants, hover_state, rk4_step,
                            specific_force_body)
-from sitl.geodesy import GeodeticTrack
+from sitl.geodesy import GeodeticTrack, instance_home
 from sitl.motors import MotorModel
 from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
 from sitl.truth import TruthWriter
@@ -538,6 +539,7 @@ def serve(options: ServerOptions) -> int:
     vehicle = load_vehicle(options.config_dir / "vehicle.toml")
     battery = load_battery_config(options.config_dir / "vehicle.toml")
     sensors = load_sensor_config(options.sensors, options.config_dir / "sensors.toml")
+    sensors = dataclasses.replace(sensors, home=instance_home(sensors.home, options.instance))
     sim = Simulation(vehicle, sensors, options.seed, system_id=1 + options.instance,
                      battery=battery)
     stats = Stats()

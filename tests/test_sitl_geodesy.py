@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from sitl.geodesy import GeodeticTrack, Home, enu_jacobian, enu_to_geodetic, geodetic_to_enu
+from sitl.geodesy import (GeodeticTrack, Home, enu_jacobian, enu_to_geodetic, geodetic_to_enu,
+                          instance_home)
 
 HOME = Home(47.397742, 8.545594, 488.0)
 
@@ -65,3 +66,19 @@ def test_track_is_exact_at_the_anchor_and_close_between(anchor):
     moved = (anchor[0] + 2.0, anchor[1] - 2.5, anchor[2] + 1.2)
     approx = geodetic_to_enu(*track.at(*moved), HOME)
     assert math.dist(approx, moved) < (1.5e-3 if anchor[0] else 1e-5)
+
+
+def test_instance_n_starts_25_m_east_per_instance_on_the_same_ground():
+    # GIVEN the home and instances 0, 1 and 3
+    # THEN instance 0 starts at home and instance N, N x 25 m East of it, as high (the
+    # longitude step at 47.4 deg N is 25 / (R cos lat): ~3.3e-4 deg)
+    assert instance_home(HOME, 0) == HOME
+    for n in (1, 3):
+        e, north, up = geodetic_to_enu(*_fields(instance_home(HOME, n)), HOME)
+        assert (e, north, up) == pytest.approx((25.0 * n, 0.0, 0.0), abs=1e-6)
+    assert instance_home(HOME, 1).lon_deg - HOME.lon_deg == pytest.approx(
+        math.degrees(25.0 / (6378137.0 * math.cos(math.radians(HOME.lat_deg)))), rel=1e-2)
+
+
+def _fields(home):
+    return home.lat_deg, home.lon_deg, home.alt_m
