@@ -9,6 +9,7 @@ lost our answer) is answered with the last command without stepping anything aga
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -108,6 +109,7 @@ class Autopilot:
         self._last_mission_status = None
         self.refused_setpoints = 0
         self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
+        self._setpoint_wall_s = -math.inf  # when the last offboard setpoint came [s, wall]
         self._gps = None                 # the last GPS fix (GPS_RAW_INT)
         self._battery = None             # the last battery measurement (BATTERY_STATUS)
         self._estimate = None
@@ -204,9 +206,13 @@ class Autopilot:
         if frame.mag is not None:
             est.update_mag(frame.mag)
         estimate = est.estimate()
-        if self.commander.origin is None and est.origin is not None:
-            self.commander.origin = est.origin
-        self.commander.update(t, estimate)
+        cmd = self.commander
+        if cmd.origin is None and est.origin is not None:
+            cmd.origin = est.origin
+        # Offboard setpoints are a link: their loss is timed on the wall clock.
+        cmd.setpoints_streaming = \
+            time.monotonic() - self._setpoint_wall_s <= cmd.settings.offboard_loss_s
+        cmd.update(t, estimate)
         command = self._control(t, estimate)
         self.sim.send_actuators(frame.time_usec, command, self.commander.armed)
         self.last_command = command
@@ -286,7 +292,7 @@ class Autopilot:
                 if self._battery is not None else None
         if name == "SYS_STATUS":
             return telemetry.sys_status(mav, self.estimator.sensor_health(t), estimate.healthy,
-                                        cmd.armed, self._battery)
+                                        cmd.armed, self._battery, armable=cmd.armable)
         if name == "EXTENDED_SYS_STATE":
             return telemetry.extended_sys_state(mav, cmd.landed_state)
         if name == "HOME_POSITION":
@@ -383,6 +389,7 @@ class Autopilot:
                 self.commander.say(mavlink.MAV_SEVERITY_WARNING, setpoint.reason)
             return
         self._last_refusal = None
+        self._setpoint_wall_s = time.monotonic()
         self.commander.offboard_setpoint(setpoint, t)
 
     def _mission_events(self) -> None:

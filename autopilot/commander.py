@@ -44,7 +44,9 @@ class CommanderSettings:
     """Failsafe timings on the simulated clock (PX4's COM_* parameters)."""
 
     auto_disarm_s: float = 2.0          # disarm this long after landing (COM_DISARM_LAND)
-    offboard_loss_s: float = 1.0        # no setpoint this long: leave offboard (COM_OF_LOSS_T)
+    preflight_disarm_s: float = 10.0    # armed on the ground without taking off (COM_DISARM_PRFLT)
+    offboard_loss_s: float = 1.0        # no setpoint this long: leave offboard (COM_OF_LOSS_T);
+                                        # timed by the caller on the wall clock (link liveness)
 
 
 class Commander:
@@ -78,8 +80,10 @@ class Commander:
         self._filter_time: float | None = None
         self._landed_at: float | None = None
         self._pending_takeoff_alt: float | None = None
-        self._setpoint = None                # the newest offboard setpoint ...
-        self._setpoint_s = -math.inf         # ... and when it came [s, simulated]
+        self._setpoint = None                # the newest offboard setpoint
+        self.setpoints_streaming = False     # the caller's judgement: one came within
+                                             # offboard_loss_s (wall clock, link liveness)
+        self._armed_at: float | None = None  # arming time while not yet airborne [s]
 
     # -- what the rest of the autopilot reads -------------------------------------
     @property
@@ -140,6 +144,7 @@ class Commander:
             self.say(MAV.MAV_SEVERITY_CRITICAL, "Arming denied: not on the ground")
             return MAV.MAV_RESULT_DENIED
         self.armed = True
+        self._armed_at = t_s
         self.nav.home_m = np.array(est.position_m)
         self.home_set = True
         self.say(MAV.MAV_SEVERITY_INFO, f"Armed (estimator {self.estimator_name})")
@@ -154,6 +159,7 @@ class Commander:
             self.say(MAV.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return MAV.MAV_RESULT_DENIED
         self.armed = False
+        self._armed_at = None
         self.say(MAV.MAV_SEVERITY_INFO, "Disarmed" + (f" ({reason})" if reason else ""))
         if self.mode in (FlightMode.AUTO_MISSION, FlightMode.AUTO_LAND, FlightMode.AUTO_RTL,
                          FlightMode.AUTO_TAKEOFF):
@@ -188,7 +194,7 @@ class Commander:
         if mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and not self.armed:
             self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
             return MAV.MAV_RESULT_DENIED
-        if mode is FlightMode.OFFBOARD and not self._setpoints_fresh(t_s):
+        if mode is FlightMode.OFFBOARD and not (self._setpoint and self.setpoints_streaming):
             # PX4 too: stream setpoints first, then switch (else there is nothing to fly).
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard denied: no setpoints streaming")
             return MAV.MAV_RESULT_TEMPORARILY_REJECTED
@@ -224,13 +230,16 @@ class Commander:
     def offboard_setpoint(self, setpoint, t_s: float) -> None:
         """The newest SET_POSITION_TARGET_LOCAL_NED, parsed (kept in any mode, so that a
         switch to offboard has one; followed at once while offboard flies)."""
-        self._setpoint, self._setpoint_s = setpoint, t_s
+        self._setpoint = setpoint
+        self.setpoints_streaming = True
         if self.mode is FlightMode.OFFBOARD and self.armed:
             self.nav.set_offboard(setpoint, t_s)
 
-    def _setpoints_fresh(self, t_s: float) -> bool:
-        return self._setpoint is not None and \
-            t_s - self._setpoint_s <= self.settings.offboard_loss_s
+    @property
+    def armable(self) -> bool:
+        """Whether arming would pass its checks now (SYS_STATUS's pre-arm bit)."""
+        est = self._estimate
+        return not self.armed and est is not None and est.healthy and self.on_ground
 
     # -- every cycle -------------------------------------------------------------------
     def update(self, t_s: float, estimate: StateEstimate) -> None:
@@ -239,20 +248,35 @@ class Commander:
         if not estimate.healthy:
             return
         self.nav.observe(estimate.position_m)
-        if self.mode is FlightMode.OFFBOARD and not self._setpoints_fresh(t_s):
+        if self.mode is FlightMode.OFFBOARD and not self.setpoints_streaming:
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard setpoints lost: position hold")
             self.set_mode(FlightMode.POSCTL, t_s)
+        if self.mode is FlightMode.AUTO_TAKEOFF and self.armed \
+                and t_s >= self.nav.takeoff_done_s:
+            # PX4: a finished takeoff is Hold. The reference already holds there: only
+            # the mode changes, nothing is re-planned.
+            self.mode = FlightMode.AUTO_LOITER
+            self.say(MAV.MAV_SEVERITY_INFO, f"Takeoff done: mode {self.mode.label}")
+        if not self.armed and self.on_ground and not self.home_set:
+            # PX4 too: home at the first good position on the ground (reset on arming),
+            # so a ground station knows it before the flight.
+            self.nav.home_m = np.array(estimate.position_m)
+            self.home_set = True
         height = estimate.position_m[2] - float(self.nav.home_m[2])
         vx, vy, vz = estimate.velocity_m_s
         height_lp, vz_lp, vxy_lp = self._low_pass(t_s, (height, vz, math.hypot(vx, vy)))
         if self.on_ground:
-            if self.armed and self._landed_at is not None \
-                    and t_s - self._landed_at >= self.settings.auto_disarm_s:
-                self._landed_at = None
-                self.disarm(t_s, reason="landed")
             if self.armed and height > AIRBORNE_HEIGHT_M:
                 self.on_ground = False
                 self._still_since = None
+                self._armed_at = None
+            elif self.armed and self._landed_at is not None \
+                    and t_s - self._landed_at >= self.settings.auto_disarm_s:
+                self._landed_at = None
+                self.disarm(t_s, reason="landed")
+            elif self.armed and self._armed_at is not None \
+                    and 0 < self.settings.preflight_disarm_s <= t_s - self._armed_at:
+                self.disarm(t_s, reason="no takeoff")
             return
         ref = self.nav.flat(t_s)
         ref_on_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3

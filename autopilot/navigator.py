@@ -60,6 +60,7 @@ class Navigator:
         self._source = None                  # Trajectory or MissionExecutor
         self.mission = None                  # the executor while a mission flies
         self.landing = False                 # True while the source ends on the ground
+        self.takeoff_done_s = math.inf       # when the takeoff's climb ends (its hold starts)
 
     def flat(self, t_s: float) -> FlatOutput | None:
         """The reference now (this advances a mission's clock)."""
@@ -89,6 +90,7 @@ class Navigator:
     def _trajectory(self, t_s: float, start: FlatOutput) -> Trajectory:
         traj = Trajectory(start, start_time_s=t_s)
         self._source, self.mission, self.landing = traj, None, False
+        self.takeoff_done_s = math.inf
         return traj
 
     def hold(self, t_s: float, ground_position_m=None) -> None:
@@ -112,6 +114,7 @@ class Navigator:
                                 floor_z_m=float(self.home_m[2]) - OFFBOARD_FLOOR_M)
         ref.set(setpoint, t_s)
         self._source, self.mission, self.landing = ref, None, False
+        self.takeoff_done_s = math.inf
 
     def set_offboard(self, setpoint, t_s: float) -> None:
         """A new offboard setpoint (ignored unless offboard is flying)."""
@@ -124,7 +127,7 @@ class Navigator:
         alt = s.takeoff_altitude_m if altitude_m is None else altitude_m
         traj = self._trajectory(t_s, self._start(t_s, ground_position_m))
         traj.append(Takeoff(traj.next_start(), self.home_m[2] + alt, s.climb_rate_m_s))
-        traj.append(Hold(traj.next_start()))
+        self.takeoff_done_s = traj.append(Hold(traj.next_start()))
 
     def land(self, t_s: float) -> None:
         """Descend where the reference is, to the home height."""
@@ -150,6 +153,7 @@ class Navigator:
         """Hand the reference to a mission executor, starting where the reference is."""
         executor.start(t_s, self._start(t_s, ground_position_m))
         self._source, self.mission, self.landing = executor, executor, False
+        self.takeoff_done_s = math.inf
 
     @property
     def mission_landing(self) -> bool:

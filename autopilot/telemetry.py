@@ -71,6 +71,7 @@ _UINT16_MAX, _INT16_MAX, _INT32_MAX = 65535, 32767, 2**31 - 1
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
             | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
@@ -199,7 +200,8 @@ def _sensor_bits(sensors: SensorHealth) -> int:
 
 
 def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
-               battery: BatterySample | None = None, drop_rate_comm: int = 0):
+               battery: BatterySample | None = None, drop_rate_comm: int = 0,
+               armable: bool = False):
     """SYS_STATUS: which sensors and controllers are present, enabled and healthy.
 
     Parameters
@@ -222,12 +224,15 @@ def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
         `sensors`, always) and the charge above PX4's critical threshold.
     drop_rate_comm : int
         Dropped packets [c%].
+    armable : bool
+        Arming would pass its checks now: MAV_SYS_STATUS_PREARM_CHECK healthy (present
+        and enabled always, as PX4 reports it; MAVSDK's ``is_armable`` reads it).
     """
     control = _CONTROL if armed else 0
     sensor_health = (_SENSORS if healthy else 0) if sensors is None else _sensor_bits(sensors)
-    present = _SENSORS | _CONTROL | _AHRS
-    enabled = _SENSORS | _AHRS | control
-    health = sensor_health | _CONTROL | (_AHRS if healthy else 0)
+    present = _SENSORS | _CONTROL | _AHRS | _PREARM
+    enabled = _SENSORS | _AHRS | _PREARM | control
+    health = sensor_health | _CONTROL | (_AHRS if healthy else 0) | (_PREARM if armable else 0)
     voltage_mv, current_ca, remaining = _UINT16_MAX, -1, -1
     if battery is not None:
         present |= _BATTERY

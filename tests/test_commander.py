@@ -99,9 +99,15 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
     assert c.landed_state == M.MAV_LANDED_STATE_ON_GROUND
     ref = c.nav.flat(60.0)
     assert ref.position_m[2] == pytest.approx(3.0)
-    # THEN, flying the reference, it is airborne; landing and stillness disarm it
-    c.update(30.0, estimate(30.0, z=3.0))
+    # THEN, flying the reference, it is airborne, taking off; at the height the takeoff
+    # is done and the mode is Hold (PX4's AUTO.LOITER), the reference unchanged
+    c.update(1.5, estimate(1.5, z=1.0))
     assert not c.on_ground and c.landed_state == M.MAV_LANDED_STATE_TAKEOFF
+    c.update(30.0, estimate(30.0, z=3.0))
+    assert c.mode is FlightMode.AUTO_LOITER and c.landed_state == M.MAV_LANDED_STATE_IN_AIR
+    assert "Takeoff done" in c.status[-1][1]
+    assert c.nav.flat(60.0).position_m[2] == pytest.approx(3.0)
+    # AND landing and stillness disarm it
     assert c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 30.0) == M.MAV_RESULT_ACCEPTED
     assert c.landed_state == M.MAV_LANDED_STATE_LANDING
     t_ground = 30.0 + next(t for t in range(1, 60) if c.nav.flat(30.0 + t).position_m[2] <= 1e-3)
@@ -186,7 +192,7 @@ def test_offboard_needs_streaming_setpoints_follows_them_and_falls_back_on_loss(
     assert c.handle_command(M.MAV_CMD_DO_SET_MODE, offboard, 30.0) == \
         M.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.mode is not FlightMode.OFFBOARD and "no setpoints" in c.status[-1][1]
-    # WHEN setpoints stream (every 0.5 s, within COM_OF_LOSS_T = 1 s) and offboard is asked
+    # WHEN setpoints stream and offboard is asked
     t = 30.0
     c.offboard_setpoint(position_setpoint(t, 5.0, 0.0, 3.0), t)
     assert c.handle_command(M.MAV_CMD_DO_SET_MODE, offboard, t) == M.MAV_RESULT_ACCEPTED
@@ -198,9 +204,9 @@ def test_offboard_needs_streaming_setpoints_follows_them_and_falls_back_on_loss(
     # THEN the reference went to the setpoint
     assert c.nav.flat(t).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)
     assert c.mode is FlightMode.OFFBOARD
-    # AND WHEN the setpoints stop for longer than COM_OF_LOSS_T, position hold, with a reason
-    c.update(t + 0.9, estimate_at(t + 0.9, (5.0, 0.0, 3.0)))
-    assert c.mode is FlightMode.OFFBOARD
+    # AND WHEN the setpoints stop (the caller times COM_OF_LOSS_T on the wall clock, a
+    # link's liveness), position hold, with a reason
+    c.setpoints_streaming = False
     c.update(t + 1.1, estimate_at(t + 1.1, (5.0, 0.0, 3.0)))
     assert c.mode is FlightMode.POSCTL
     assert "Offboard setpoints lost" in " ".join(text for _, text in c.status)

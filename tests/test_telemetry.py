@@ -277,6 +277,7 @@ GYRO, ACCEL, MAG = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO, M.MAV_SYS_STATUS_SENSOR_3D_
                     M.MAV_SYS_STATUS_SENSOR_3D_MAG)
 BARO, GPS = M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, M.MAV_SYS_STATUS_SENSOR_GPS
 AHRS, BATTERY = M.MAV_SYS_STATUS_AHRS, M.MAV_SYS_STATUS_SENSOR_BATTERY
+PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
 SENSORS = GYRO | ACCEL | MAG | BARO | GPS
 CONTROL = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
            | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
@@ -316,15 +317,15 @@ def test_sys_status_sensor_health_follows_the_ekf():
     m = _status(est, t)
     # THEN every sensor and the AHRS are present and enabled, the IMU healthy, the rest
     # and the AHRS not; control present, not enabled while disarmed; no battery
-    assert m.onboard_control_sensors_present == SENSORS | CONTROL | AHRS
-    assert m.onboard_control_sensors_enabled == SENSORS | AHRS
+    assert m.onboard_control_sensors_present == SENSORS | CONTROL | AHRS | PREARM
+    assert m.onboard_control_sensors_enabled == SENSORS | AHRS | PREARM
     assert m.onboard_control_sensors_health == GYRO | ACCEL | CONTROL
     assert (m.voltage_battery, m.current_battery, m.battery_remaining) == (65535, -1, -1)
     # WHEN initialised THEN all healthy, AHRS too; armed: control enabled
     t = _frames(est, t, 1.0)
     m = _status(est, t, armed=True)
     assert m.onboard_control_sensors_health == SENSORS | CONTROL | AHRS
-    assert m.onboard_control_sensors_enabled == SENSORS | AHRS | CONTROL
+    assert m.onboard_control_sensors_enabled == SENSORS | AHRS | CONTROL | PREARM
     # WHEN the barometer stops for 0.6 s THEN only its bit drops (stale after 0.5 s)
     t = _frames(est, t, 0.6, baro=False)
     assert _status(est, t).onboard_control_sensors_health == (SENSORS & ~BARO) | CONTROL | AHRS
@@ -390,5 +391,15 @@ def test_sys_status_without_sensor_health_follows_the_estimate():
     assert healthy.onboard_control_sensors_health == SENSORS | CONTROL | AHRS
     sick = rt(T.sys_status(MAV, None, False, True, None, 3))
     assert sick.onboard_control_sensors_health == CONTROL
-    assert sick.onboard_control_sensors_enabled == SENSORS | AHRS | CONTROL
+    assert sick.onboard_control_sensors_enabled == SENSORS | AHRS | CONTROL | PREARM
     assert sick.drop_rate_comm == 3
+
+
+def test_sys_status_prearm_check_is_healthy_only_when_arming_would_pass():
+    # GIVEN a healthy estimate: the pre-arm bit (MAVSDK's is_armable) is present and
+    # enabled always, healthy exactly when the commander says arming would pass
+    for armable in (False, True):
+        m = rt(T.sys_status(MAV, None, True, False, armable=armable))
+        assert m.onboard_control_sensors_present & PREARM
+        assert m.onboard_control_sensors_enabled & PREARM
+        assert bool(m.onboard_control_sensors_health & PREARM) is armable

@@ -154,10 +154,14 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DISARM_LAND", "s", 0.0, 20.0,
               "Disarm this long after landing, simulated clock "
               "(CommanderSettings.auto_disarm_s)", "live", CommanderSettings.auto_disarm_s),
+    ParamSpec("COM_DISARM_PRFLT", "s", 0.0, 60.0,
+              "Disarm this long after arming if the vehicle has not taken off, simulated "
+              "clock; 0: never (CommanderSettings.preflight_disarm_s)", "live",
+              CommanderSettings.preflight_disarm_s),
     ParamSpec("COM_OF_LOSS_T", "s", 0.0, 60.0,
-              "Offboard: no setpoint for this long is a setpoint loss, simulated clock "
-              "(CommanderSettings.offboard_loss_s)", "live", CommanderSettings.offboard_loss_s,
-              exclusive_minimum=True),
+              "Offboard: no setpoint for this long (wall clock: it is the link's liveness) "
+              "is a setpoint loss (CommanderSettings.offboard_loss_s)", "live",
+              CommanderSettings.offboard_loss_s, exclusive_minimum=True),
 )
 
 _BY_NAME = {s.name: s for s in PARAMS}
@@ -170,7 +174,8 @@ _NAVIGATOR = {"MIS_TAKEOFF_ALT": "takeoff_altitude_m", "RTL_RETURN_ALT": "rtl_al
               "MPC_LAND_SPEED": "descent_rate_m_s"}
 _MISSION = {"RTL_RETURN_ALT": "rtl_altitude_m", "MPC_XY_CRUISE": "cruise_speed_m_s",
             "MPC_Z_V_AUTO_UP": "climb_rate_m_s", "MPC_LAND_SPEED": "land_rate_m_s"}
-_COMMANDER = {"COM_DISARM_LAND": "auto_disarm_s", "COM_OF_LOSS_T": "offboard_loss_s"}
+_COMMANDER = {"COM_DISARM_LAND": "auto_disarm_s", "COM_DISARM_PRFLT": "preflight_disarm_s",
+              "COM_OF_LOSS_T": "offboard_loss_s"}
 
 
 def spec(name: str) -> ParamSpec:
