@@ -17,9 +17,11 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 mavutil.set_dialect("common")
 
-__all__ = ["mavlink", "mavutil", "encoder", "open_connection", "AUTOPILOT_COMPONENT_ID"]
+__all__ = ["mavlink", "mavutil", "encoder", "open_connection", "AUTOPILOT_COMPONENT_ID",
+           "LOOPBACK_HOSTS"]
 
 AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 
 
 def encoder(system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID) -> mavlink.MAVLink:
@@ -30,6 +32,15 @@ def encoder(system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID) -> mavli
 
 
 def open_connection(url: str, system_id: int, component_id: int = AUTOPILOT_COMPONENT_ID):
-    """A pymavlink connection from any connection string (udpout:, udpin:, tcp:, serial)."""
-    return mavutil.mavlink_connection(url, source_system=system_id,
+    """A pymavlink connection from any connection string (udpout:, udpin:, tcp:, serial).
+
+    A udpout link to this machine is bound to 127.0.0.1: pymavlink leaves it unbound, and
+    the kernel then binds it to every interface on the first send, where anyone who can
+    reach the machine could send it commands.
+    """
+    conn = mavutil.mavlink_connection(url, source_system=system_id,
                                       source_component=component_id, autoreconnect=True)
+    if isinstance(conn, mavutil.mavudp) and not conn.udp_server \
+            and conn.destination_addr[0] in LOOPBACK_HOSTS:
+        conn.port.bind(("127.0.0.1", 0))
+    return conn

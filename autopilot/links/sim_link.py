@@ -14,7 +14,7 @@ import socket
 import time
 from dataclasses import dataclass
 
-from autopilot.links.mavlink import encoder, mavlink
+from autopilot.links.mavlink import LOOPBACK_HOSTS, encoder, mavlink
 from autopilot.messages import BaroSample, BatterySample, GpsFix, ImuSample, MagSample
 from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
 
@@ -96,8 +96,7 @@ class SimLink:
     def __init__(self, url: str, system_id: int):
         self.address = parse_sim_url(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost")
-                        else "0.0.0.0", 0))
+        self.sock.bind(("127.0.0.1" if self.address[0] in LOOPBACK_HOSTS else "0.0.0.0", 0))
         self.mav = encoder(system_id)
         self.decoder = SimDecoder(self.mav)
 
