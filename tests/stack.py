@@ -126,6 +126,7 @@ class GcsClient:
         self.target = (1, 1)
         self.idle_hooks: list[Callable[[], None]] = []
         self.last_command_s = -math.inf   # wall time the last command was sent
+        self.sim_ms = -1                  # newest time_boot_ms heard (the simulated clock)
 
     @property
     def mav(self):
@@ -152,6 +153,9 @@ class GcsClient:
             self.bad_data += 1
             return None
         self.received.append((time.monotonic(), msg))
+        sim_ms = getattr(msg, "time_boot_ms", None)
+        if sim_ms is not None and sim_ms > self.sim_ms:
+            self.sim_ms = sim_ms
         return msg
 
     def wait(self, types: str | Iterable[str], timeout_s: float = 5.0,
@@ -282,6 +286,72 @@ class GcsClient:
     # -- telemetry --------------------------------------------------------------------
     def messages(self, kind: str, since: float = -math.inf) -> list:
         return [m for t, m in self.received if m.get_type() == kind and t >= since]
+
+    def sim_ms_at(self, index: int) -> int:
+        """The simulated clock [ms] when ``received[index]`` was sent: the time_boot_ms of
+        the newest timestamped message up to it (the autopilot sends a frame's telemetry
+        before anything else that frame produced), -1 if none."""
+        for _, m in reversed(self.received[:index + 1]):
+            sim_ms = getattr(m, "time_boot_ms", None)
+            if sim_ms is not None:
+                return sim_ms
+        return -1
+
+    def statustexts(self, since: float = -math.inf) -> list[str]:
+        """The text of every STATUSTEXT received at or after wall time `since`."""
+        return [m.text for m in self.messages("STATUSTEXT", since)]
+
+    def command_replies(self, command: int, params: Sequence[float] = (),
+                        reply_types: str | Iterable[str] = (), settle_s: float = 0.2) -> list:
+        """Send one COMMAND_LONG; every COMMAND_ACK for it and every message of
+        `reply_types` received from the send until `settle_s` after the first ACK, in
+        arrival order (so a test can check that the ACK came first)."""
+        reply_types = {reply_types} if isinstance(reply_types, str) else set(reply_types)
+        mark = len(self.received)
+        self.send_command_long(command, params)
+        self.acks_for(command, settle_s)
+        return [m for _, m in self.received[mark:]
+                if (m.get_type() == "COMMAND_ACK" and m.command == command)
+                or m.get_type() in reply_types]
+
+    def request_message(self, msg_id: int, *params: float, reply_types=(),
+                        settle_s: float = 0.2) -> list:
+        """MAV_CMD_REQUEST_MESSAGE(msg_id, params...) once: as ``command_replies``."""
+        return self.command_replies(mavlink.MAV_CMD_REQUEST_MESSAGE, [msg_id, *params],
+                                    reply_types, settle_s)
+
+    # -- parameters -------------------------------------------------------------------
+    def param_list(self, timeout_s: float = 3.0, settle_s: float = 0.2) -> list:
+        """PARAM_REQUEST_LIST once; every PARAM_VALUE that came, in arrival order, until
+        param_count of them came (then `settle_s` more, to catch duplicates) or `timeout_s`."""
+        self.mav.param_request_list_send(*self.target)
+        values = []
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.wait("PARAM_VALUE", deadline - time.monotonic(), required=False)
+            if msg is None:
+                break
+            values.append(msg)
+            if len(values) >= msg.param_count:
+                values += self.collect(settle_s, "PARAM_VALUE")
+                break
+        return values
+
+    def param_read(self, name: str = "", index: int = -1, timeout_s: float = 1.0,
+                   required: bool = True):
+        """PARAM_REQUEST_READ by `name` (index -1) or by `index`; the PARAM_VALUE that
+        answers it (by index: that index; by name: that name), or None."""
+        self.mav.param_request_read_send(*self.target, name.encode(), index)
+        if index >= 0:
+            return self.wait("PARAM_VALUE", timeout_s, lambda m: m.param_index == index, required)
+        return self.wait("PARAM_VALUE", timeout_s, lambda m: m.param_id == name, required)
+
+    def param_set(self, name: str, value: float,
+                  param_type: int = mavlink.MAV_PARAM_TYPE_REAL32, timeout_s: float = 1.0,
+                  required: bool = True):
+        """PARAM_SET once; the PARAM_VALUE of `name` that answers it (or None)."""
+        self.mav.param_set_send(*self.target, name.encode(), value, param_type)
+        return self.wait("PARAM_VALUE", timeout_s, lambda m: m.param_id == name, required)
 
 
 # -------------------------------------------------------------------- clock gate
