@@ -284,3 +284,32 @@ def test_mavproxy_mission_ends_landed_and_disarmed(mission_flight):
     while (m := tlog.recv_match()) is not None:
         kinds.add(m.get_type())
     assert {"HEARTBEAT", "EXTENDED_SYS_STATE", "MISSION_ITEM_REACHED"} <= kinds
+
+
+# ------------------------------------------------------------- two vehicles
+def test_mavproxy_sees_two_instances_on_one_port_and_commands_each_by_system_id(tmp_path):
+    # GIVEN instances 0 and 1 (system ids 1 and 2), both autopilots sending to the one
+    # port MAVProxy listens on (the 14550 of PX4 SITL's scheme)
+    mp = MavProxy(tmp_path / "mavproxy")
+    with Stack(tmp_path, sensors="perfect", extra_gcs_urls=[mp.url], name="0", instance=0) as a, \
+            Stack(tmp_path, sensors="perfect", extra_gcs_urls=[mp.url], name="1", instance=1) as b:
+        try:
+            mp.start(a)
+            # THEN MAVProxy finds both vehicles on that link, told apart by system id
+            mp.expect(r"Detected vehicle 1:1 on link 0", ONLINE_S)
+            mp.expect(r"Detected vehicle 2:1 on link 0", ONLINE_S,
+                      poll=lambda: (a.gcs.recv(0.01), b.gcs.recv(0.01)))
+            # AND WHEN it is switched to vehicle 2 and sets POSCTL
+            mp.command("vehicle 2", r"[Ss]et vehicle 2|vehicle 2")
+            since = time.monotonic()
+            mp.command("long DO_SET_MODE 1 3 0", r"Got COMMAND_ACK: DO_SET_MODE: ACCEPTED",
+                       timeout_s=10.0)
+            # THEN vehicle 2 changed mode and vehicle 1 did not (the command went to both
+            # over the one link; only its target acted)
+            b.gcs.wait("HEARTBEAT", 10.0, lambda h: heartbeat_mode(h) == (3, 0))
+            a.gcs.collect(1.5)   # at least one 1 Hz heartbeat
+            modes_1 = {heartbeat_mode(h) for h in a.gcs.messages("HEARTBEAT", since=since)
+                       if h.type == M.MAV_TYPE_QUADROTOR}
+            assert modes_1 == {(4, 3)}
+        finally:
+            mp.close_stdin()
