@@ -69,7 +69,7 @@ from gcs_scripts.upload_mission import (MissionUploadError, load_mission,  # noq
 from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
 __all__ = ["CLIMB_PER_LAP_M", "PreparedMission", "prepare_circle_mission", "circle_spec",
-           "FlightRecorder", "child_commands", "read_configs", "parse_args", "main"]
+           "FlightRecorder", "child_commands", "read_configs", "stopped", "parse_args", "main"]
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
 CONFIG_DIR = PROJECT_DIR / "config"
@@ -465,6 +465,21 @@ def read_configs(config_dir: Path) -> tuple[dict, list[str]]:
 
 
 # -------------------------------------------------------------------- command line
+def stopped(e: BaseException, url: str) -> int:
+    """Say why a flight stopped early (on stderr) and return the exit code for it."""
+    if isinstance(e, KeyboardInterrupt):
+        print("interrupted", file=sys.stderr)
+        return 130
+    if isinstance(e, SystemExit):   # SIGTERM / SIGHUP, see raise_on_termination
+        print(f"stopped by signal {e.code - 128}", file=sys.stderr)
+        return e.code
+    if isinstance(e, OSError):
+        print(f"cannot use {url}: {e}", file=sys.stderr)   # e.g. a port another GCS holds
+        return 1
+    print(e, file=sys.stderr)
+    return 1
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m gcs_scripts.fly_circle",
@@ -581,18 +596,8 @@ def main(argv: Sequence[str] | None = None,
             arm(link, recorder)
             start_mission(link)
         failure = wait_for_landing(link, recorder, args.timeout)
-    except (LinkError, ChildExited) as e:
-        print(e, file=sys.stderr)
-        return 1
-    except OSError as e:   # e.g. the port is taken by another ground station
-        print(f"cannot use {args.connect or listen}: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except SystemExit as e:   # SIGTERM / SIGHUP, see raise_on_termination
-        print(f"stopped by signal {e.code - 128}", file=sys.stderr)
-        return e.code
+    except (LinkError, ChildExited, OSError, KeyboardInterrupt, SystemExit) as e:
+        return stopped(e, args.connect or listen)
     finally:
         children.stop()
         if link is not None:

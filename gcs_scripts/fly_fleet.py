@@ -150,15 +150,8 @@ def main(argv: Sequence[str] | None = None,
             for v in fleet:
                 if not v.recorder.finished:
                     v.link.recv(0.005)
-    except (LinkError, ChildExited) as e:
-        print(e, file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except SystemExit as e:   # SIGTERM / SIGHUP, see raise_on_termination
-        print(f"stopped by signal {e.code - 128}", file=sys.stderr)
-        return e.code
+    except (LinkError, ChildExited, OSError, KeyboardInterrupt, SystemExit) as e:
+        return fly_circle.stopped(e, ", ".join(listen or ()) or "the script ports")
     finally:
         children.stop()
         for v in fleet:
