@@ -107,6 +107,7 @@ class Autopilot:
         self._mission_link = None
         self._last_seq = None
         self._last_mission_status = None
+        self._mission_complete = False   # the last mission flown ran to its end
         self.refused_setpoints = 0
         self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
         self._setpoint_wall_s = -math.inf  # when the last offboard setpoint came [s, wall]
@@ -125,19 +126,23 @@ class Autopilot:
 
     def _apply_param(self, name: str, value: float) -> str | None:
         """Put a new parameter value in force, or say why not (the server then keeps the
-        old one). Q, R and the idle speed rebuild the controller or mixer; a "reboot"
-        parameter is only checked here: it takes effect at the next start."""
+        old one and names the parameter). Q, R and the idle speed rebuild the controller
+        or mixer; a "reboot" parameter is checked the same way (a rate or rotor limit the
+        vehicle cannot fly with would stop the next start) but takes effect only then."""
         values = {**self.params.values, name: value}
+        reboot = parameters.spec(name).applies == "reboot"
         try:
             vehicle = parameters.vehicle_params(self.vehicle, values)
             controller_cfg = parameters.controller_config(self.cfg.controller, values)
-            redesign = name.startswith("LQR_") and parameters.spec(name).applies != "reboot"
-            design = design_controller(vehicle, controller_cfg) if redesign else None
+            design = design_controller(vehicle, controller_cfg) \
+                if name.startswith("LQR_") else None
         except UnstableLoopError:
-            return f"{name}: loop would be unstable"
+            return "loop would be unstable"
         except ConfigError:
-            return f"{name}: {value:g} cannot fly (rotor limits)"
-        if parameters.spec(name).applies == "reboot":
+            return f"{value:g} cannot fly (rotor limits)"
+        except (ArithmeticError, ValueError):   # numpy's LinAlgError is a ValueError
+            return "no LQR design for it"   # Riccati not solvable or not accurate
+        if reboot:
             return None
         if design is not None:
             self.controller, self.design = design
@@ -250,6 +255,7 @@ class Autopilot:
                 self._last_seq = mission.current_seq
                 self.missions.set_current(mission.current_seq)  # downloads see it too
                 due.append("MISSION_CURRENT")
+            self._mission_complete = mission.finished
             if mission.finished and not mission.ends_on_ground \
                     and self.commander.mode is FlightMode.AUTO_MISSION:
                 self.commander.set_mode(FlightMode.AUTO_LOITER, t)
@@ -315,12 +321,14 @@ class Autopilot:
     def _mission_status(self) -> tuple[int, int]:
         """MISSION_CURRENT's (mission_state, mission_mode)."""
         mission, cmd = self.nav.mission, self.commander
-        if mission is None:
-            state = mavlink.MISSION_STATE_NO_MISSION if not cmd.mission_items \
-                else mavlink.MISSION_STATE_NOT_STARTED
-        else:
+        if mission is not None:
             state = mavlink.MISSION_STATE_COMPLETE if mission.finished else \
                 mavlink.MISSION_STATE_ACTIVE
+        elif not cmd.mission_items:
+            state = mavlink.MISSION_STATE_NO_MISSION
+        else:  # a finished mission stays COMPLETE after the switch to Hold, until replaced
+            state = mavlink.MISSION_STATE_COMPLETE if self._mission_complete else \
+                mavlink.MISSION_STATE_NOT_STARTED
         if not cmd.mission_items:
             return state, 0                          # mode unknown: no mission
         return state, 1 if cmd.mode is FlightMode.AUTO_MISSION else 2  # 2: not in mission mode
@@ -398,6 +406,7 @@ class Autopilot:
         for event in self.missions.pop_events():
             if isinstance(event, MissionReplaced):
                 self.commander.mission_items = event.items
+                self._mission_complete = False
             flying = self.nav.mission is not None and self.commander.armed
             if flying and isinstance(event, (MissionReplaced, CurrentRequested)):
                 if self.commander.mission_items:

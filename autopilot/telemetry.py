@@ -84,14 +84,17 @@ class StreamSchedule:
 
     Each stream runs on its own grid, multiples of its period from t = 0. `set_interval`
     changes a stream's period (or turns it off, or back to its default); a changed
-    stream is due at the next `due` call and then on its new grid.
+    stream is due at the next `due` call and then on its new grid. Times are kept in
+    whole microseconds (the frames' clock), so a grid point is hit exactly: in floats
+    100000 x 1e-6 is just below 0.1 and the stream would slip a frame.
     """
 
     def __init__(self, rates_hz: dict[str, float]):
-        self.default_period_s = {name: (1.0 / hz if hz > 0 else None)
-                                 for name, hz in rates_hz.items()}
-        self.period_s = {name: p for name, p in self.default_period_s.items() if p is not None}
-        self.next_s = {name: 0.0 for name in self.period_s}
+        self.default_period_us = {name: (_us(1.0 / hz) if hz > 0 else None)
+                                  for name, hz in rates_hz.items()}
+        self.period_us = {name: p for name, p in self.default_period_us.items()
+                          if p is not None}
+        self.next_us = {name: 0 for name in self.period_us}
 
     def set_interval(self, name: str, interval_s: float | None) -> None:
         """Send stream `name` every `interval_s` seconds (simulated); None: at its
@@ -99,34 +102,42 @@ class StreamSchedule:
 
         Raises KeyError for a stream the schedule does not know, ValueError for NaN.
         """
-        if name not in self.default_period_s:
+        if name not in self.default_period_us:
             raise KeyError(f"no stream {name!r}")
         if interval_s is not None and math.isnan(interval_s):
             raise ValueError(f"interval of {name} is NaN")
-        period = (self.default_period_s[name] if interval_s is None
-                  else (interval_s if interval_s > 0 else None))
-        if period is None or math.isinf(period):
-            self.period_s.pop(name, None)
-            self.next_s.pop(name, None)
+        if interval_s is None:
+            period = self.default_period_us[name]
+        else:
+            period = _us(interval_s) if 0 < interval_s < math.inf else None
+        if not period:        # off (a period below half a microsecond is no period)
+            self.period_us.pop(name, None)
+            self.next_us.pop(name, None)
             return
-        self.period_s[name] = period
-        self.next_s[name] = 0.0   # due at the next call, then on the new grid
+        self.period_us[name] = period
+        self.next_us[name] = 0   # due at the next call, then on the new grid
 
     def interval_s(self, name: str) -> float | None:
         """The stream's current period [s], None when it is off (KeyError: unknown)."""
-        if name not in self.default_period_s:
+        if name not in self.default_period_us:
             raise KeyError(f"no stream {name!r}")
-        return self.period_s.get(name)
+        period = self.period_us.get(name)
+        return None if period is None else period / 1e6
 
     def due(self, t_s: float) -> list[str]:
+        t_us = _us(t_s)
         names = []
-        for name, nxt in self.next_s.items():
-            if t_s >= nxt:
+        for name, nxt in self.next_us.items():
+            if t_us >= nxt:
                 names.append(name)
-                period = self.period_s[name]
+                period = self.period_us[name]
                 # Next slot after t, on the stream's own grid (a pause does not burst).
-                self.next_s[name] = nxt + period * max(1, math.floor((t_s - nxt) / period) + 1)
+                self.next_us[name] = nxt + period * ((t_us - nxt) // period + 1)
         return names
+
+
+def _us(t_s: float) -> int:
+    return int(round(t_s * 1e6))
 
 
 def _ms(t_s: float) -> int:

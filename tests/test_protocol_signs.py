@@ -41,6 +41,17 @@ def _series(gcs, kind: str, fields: list[str], since: float, until: float) -> np
     return np.array(rows)
 
 
+def _paired(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two series cut to the instants both have. They come from the same frames, so at
+    most the window's edge (wall time, which may fall between two messages of one
+    frame) differs: one sample at each end."""
+    both = np.intersect1d(a[:, 0], b[:, 0])
+    a2, b2 = a[np.isin(a[:, 0], both)], b[np.isin(b[:, 0], both)]
+    assert len(a) - len(a2) <= 2 and len(b) - len(b2) <= 2
+    assert np.array_equal(a2[:, 0], b2[:, 0])
+    return a2, b2
+
+
 def _accel(t: np.ndarray, v: np.ndarray) -> np.ndarray:
     """dv/dt, smoothed over 5 samples (0.1 s at 50 Hz)."""
     a = np.gradient(v, t)
@@ -118,7 +129,7 @@ def test_flying_east_raises_y_vy_and_lon_and_pitches_the_nose_down_first(flight)
     loc = _series(gcs, "LOCAL_POSITION_NED", ["x", "y", "vx", "vy"], a, b)
     att = _series(gcs, "ATTITUDE", ["roll", "pitch", "pitchspeed"], a, b)
     glob = _series(gcs, "GLOBAL_POSITION_INT", ["lat", "lon", "vx", "vy"], a, b)
-    assert np.array_equal(loc[:, 0], att[:, 0])     # same 50 Hz instants
+    loc, att = _paired(loc, att)     # the same 25 Hz instants
     t, vy = loc[:, 0], loc[:, 4]
     accel = _accel(t, vy)
     # THEN y and vy rise, x and vx stay 0; lon rises by 10 m, lat stays
@@ -153,7 +164,7 @@ def test_flying_north_raises_x_vx_and_lat_and_rolls_left_first(flight):
     loc = _series(gcs, "LOCAL_POSITION_NED", ["x", "y", "vx", "vy"], a, b)
     att = _series(gcs, "ATTITUDE", ["roll", "pitch", "rollspeed"], a, b)
     glob = _series(gcs, "GLOBAL_POSITION_INT", ["lat", "lon", "vx", "vy"], a, b)
-    assert np.array_equal(loc[:, 0], att[:, 0])
+    loc, att = _paired(loc, att)
     t, vx = loc[:, 0], loc[:, 3]
     accel = _accel(t, vx)
     # THEN x and vx rise (flying north raises vn), y stays 10; lat rises by 10 m

@@ -30,18 +30,23 @@ def load(path: Path | str, table: tuple[ParamSpec, ...] = PARAMS,
     with one name wins."""
     specs = {s.name: s for s in table}
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
         return {}, []
-    except (OSError, UnicodeDecodeError) as e:
+    except OSError as e:
         return {}, [f"{path}: not read, defaults used ({e})"]
     values: dict[str, float] = {}
     warnings = []
-    for line_no, line in enumerate(text.splitlines(), start=1):
+    for line_no, raw in enumerate(data.splitlines(), start=1):
+        where = f"{path}:{line_no}"
+        try:  # line by line: one bad byte costs that line, not the file
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            warnings.append(f"{where}: not UTF-8 text, skipped")
+            continue
         fields = line.split("#", 1)[0].replace(",", " ").split()
         if not fields:
             continue
-        where = f"{path}:{line_no}"
         if len(fields) != 2:
             warnings.append(f"{where}: not 'NAME VALUE', skipped")
             continue
