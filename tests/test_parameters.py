@@ -364,6 +364,10 @@ def test_load_skips_bad_lines_with_a_warning_each(tmp_path):
 
 def test_load_of_a_missing_or_unreadable_file_never_fails(tmp_path):
     assert load(tmp_path / "absent.txt") == ({}, [])
-    (tmp_path / "binary.txt").write_bytes(b"\xff\xfe\x00")
+    # a line that is not UTF-8 costs that line, not the file
+    (tmp_path / "binary.txt").write_bytes(b"\xff\xfe\x00\nMPC_XY_CRUISE 3\n")
     values, (warning,) = load(tmp_path / "binary.txt")
+    assert values == {"MPC_XY_CRUISE": 3.0} and ":1: not UTF-8" in warning
+    # a file that cannot be read at all (a folder here): defaults, with a warning
+    values, (warning,) = load(tmp_path)
     assert values == {} and "defaults used" in warning
