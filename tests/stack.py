@@ -40,7 +40,7 @@ from autopilot.links.mavlink import mavlink, mavutil  # noqa: E402  (sets MAVLIN
 from gcs_scripts.spawn import Children  # noqa: E402
 
 __all__ = ["PROJECT", "HOME", "free_udp_port", "GcsClient", "Stack", "Item", "ClockGate",
-           "wait_until", "read_truth"]
+           "wait_until", "read_truth", "healthy_vehicle"]
 
 PROJECT = Path(__file__).resolve().parent.parent
 #: config/sensors.toml [home]: lat, lon [deg], alt [m AMSL]
@@ -586,3 +586,14 @@ def read_truth(path: Path) -> tuple[list[str], list[list[float]]]:
     """(header, rows) of a truth CSV."""
     lines = Path(path).read_text().splitlines()
     return lines[0].split(","), [[float(v) for v in line.split(",")] for line in lines[1:]]
+
+
+def healthy_vehicle(folder: Path, **stack_options):
+    """A generator for a module-scoped fixture: a Stack in `folder` with the estimator
+    healthy and the vehicle disarmed; afterwards both children must have exited cleanly
+    (a stack that stopped during the module fails it)."""
+    with Stack(folder, truth=False, **stack_options) as stack:
+        stack.wait_healthy()
+        yield stack
+        assert stack.exit_codes is None, "the stack stopped early"
+    assert stack.exit_codes == {"autopilot": 0, "sitl": 0}, stack.log("autopilot")

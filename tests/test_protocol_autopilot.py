@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from stack import GCS_COMPID, GCS_SYSID, Item, Stack, mavlink as M
+from stack import GCS_COMPID, GCS_SYSID, Item, Stack, healthy_vehicle, mavlink as M
 
 NAN = math.nan
 REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -80,12 +80,8 @@ def assert_downloaded_int(got: list, sent: list[Item]) -> None:
 @pytest.fixture(scope="module")
 def vehicle(tmp_path_factory):
     """One sitl + autopilot pair for the module; the estimator healthy, disarmed."""
-    with Stack(tmp_path_factory.mktemp("vehicle"), truth=False) as stack:
-        stack.wait_healthy()
-        yield stack
-        # Every test leaves it disarmed in AUTO.LOITER (the next one relies on it).
-        assert stack.exit_codes is None, "the stack stopped early"
-    assert stack.exit_codes == {"autopilot": 0, "sitl": 0}, stack.log("autopilot")
+    # Every test leaves it disarmed in AUTO.LOITER (the next one relies on it).
+    yield from healthy_vehicle(tmp_path_factory.mktemp("vehicle"))
 
 
 @pytest.fixture

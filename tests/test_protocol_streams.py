@@ -28,7 +28,7 @@ import tomllib
 import pytest
 from pymavlink.quaternion import Quaternion
 
-from stack import HOME, PROJECT, Item, Stack, mavlink as M
+from stack import HOME, PROJECT, Item, healthy_vehicle, mavlink as M
 
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -111,11 +111,7 @@ def assert_period(msgs: list, period_ms: int) -> None:
 @pytest.fixture(scope="module")
 def vehicle(tmp_path_factory):
     """One sitl + autopilot pair for the module; estimator healthy, disarmed."""
-    with Stack(tmp_path_factory.mktemp("streams"), truth=False) as stack:
-        stack.wait_healthy()
-        yield stack
-        assert stack.exit_codes is None, "the stack stopped early"
-    assert stack.exit_codes == {"autopilot": 0, "sitl": 0}, stack.log("autopilot")
+    yield from healthy_vehicle(tmp_path_factory.mktemp("streams"))
 
 
 @pytest.fixture
