@@ -38,6 +38,13 @@ def main(url="udpin:127.0.0.1:14540"):
                 return m
         sys.exit(f"no {message_type} within {timeout:g} s")
 
+    def pause(seconds):
+        """Wait, reading meanwhile: a lockstep vehicle sends thousands of messages a
+        second, and a socket left unread fills up and drops the next COMMAND_ACK."""
+        end = time.time() + seconds
+        while time.time() < end:
+            conn.recv_match(blocking=True, timeout=min(0.05, max(0.0, end - time.time())))
+
     def command(cmd, *params):
         """COMMAND_LONG, returns the COMMAND_ACK's result."""
         p = list(params) + [0.0] * (7 - len(params))
@@ -54,7 +61,7 @@ def main(url="udpin:127.0.0.1:14540"):
         result = command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if result == mav.MAV_RESULT_ACCEPTED:
             break
-        time.sleep(0.5)
+        pause(0.5)
     else:
         sys.exit(f"arming refused: {mav.enums['MAV_RESULT'][result].name}")
     print("armed")
