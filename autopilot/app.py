@@ -473,7 +473,8 @@ class Autopilot:
 
     def close(self) -> None:
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
-              f"malformed sim {self.sim.malformed}, gcs {self.gcs.malformed}; cycle p50 "
+              f"malformed sim {self.sim.malformed}, gcs {self.gcs.malformed}, offboard setpoints "
+              f"refused {self.refused_setpoints}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",
               file=sys.stderr)
         self.sim.close()

@@ -41,7 +41,8 @@ MAV = mavlink
 
 @dataclass(frozen=True)
 class CommanderSettings:
-    """Failsafe timings on the simulated clock (PX4's COM_* parameters)."""
+    """Failsafe timings (PX4's COM_* parameters): on the simulated clock, but for the
+    offboard setpoint loss, which the caller times on the wall clock."""
 
     auto_disarm_s: float = 2.0          # disarm this long after landing (COM_DISARM_LAND)
     preflight_disarm_s: float = 10.0    # armed on the ground without taking off (COM_DISARM_PRFLT)
@@ -194,7 +195,8 @@ class Commander:
         if mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and not self.armed:
             self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
             return MAV.MAV_RESULT_DENIED
-        if mode is FlightMode.OFFBOARD and not (self._setpoint and self.setpoints_streaming):
+        if mode is FlightMode.OFFBOARD and not (self._setpoint is not None
+                                               and self.setpoints_streaming):
             # PX4 too: stream setpoints first, then switch (else there is nothing to fly).
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard denied: no setpoints streaming")
             return MAV.MAV_RESULT_TEMPORARILY_REJECTED

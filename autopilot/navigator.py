@@ -2,11 +2,12 @@
 """Where the vehicle should be: one reference source at a time, switched without a step.
 
 Hold, takeoff, land and return-to-launch are short trajectories built here; a mission
-is its executor; offboard is an ``OffboardReference`` that follows the setpoints. The
-altitude hold leaves the horizontal position free: it takes it from the estimate, which
-the commander passes in every cycle (``observe``). Every switch starts the new source from the reference the old one
-gives at that instant (position, velocity, acceleration), so the reference never jumps,
-except on the ground, where a fresh start begins at the estimated position at rest.
+is its executor; offboard is an ``OffboardReference`` that follows the setpoints. Every
+switch starts the new source from the reference the old one gives at that instant
+(position, velocity, acceleration), so the reference never jumps, except on the
+ground, where a fresh start begins at the estimated position at rest, and in the
+altitude hold, which leaves the horizontal position free: it takes it from the
+estimate (passed in every cycle, ``observe``), a step of the tracking error at entry.
 """
 from __future__ import annotations
 
@@ -87,10 +88,15 @@ class Navigator:
             return FlatOutput.at_rest(position_m if position_m is not None else self.home_m)
         return self._source.flat(t_s)
 
+    def _use(self, source, mission=None) -> None:
+        """Make `source` the reference (a mission's executor is both); nothing lands or
+        takes off until the method that built it says so."""
+        self._source, self.mission, self.landing = source, mission, False
+        self.takeoff_done_s = math.inf
+
     def _trajectory(self, t_s: float, start: FlatOutput) -> Trajectory:
         traj = Trajectory(start, start_time_s=t_s)
-        self._source, self.mission, self.landing = traj, None, False
-        self.takeoff_done_s = math.inf
+        self._use(traj)
         return traj
 
     def hold(self, t_s: float, ground_position_m=None) -> None:
@@ -113,8 +119,7 @@ class Navigator:
                                 s.climb_rate_m_s, s.descent_rate_m_s,
                                 floor_z_m=float(self.home_m[2]) - OFFBOARD_FLOOR_M)
         ref.set(setpoint, t_s)
-        self._source, self.mission, self.landing = ref, None, False
-        self.takeoff_done_s = math.inf
+        self._use(ref)
 
     def set_offboard(self, setpoint, t_s: float) -> None:
         """A new offboard setpoint (ignored unless offboard is flying)."""
@@ -152,8 +157,7 @@ class Navigator:
     def fly_mission(self, t_s: float, executor, ground_position_m=None) -> None:
         """Hand the reference to a mission executor, starting where the reference is."""
         executor.start(t_s, self._start(t_s, ground_position_m))
-        self._source, self.mission, self.landing = executor, executor, False
-        self.takeoff_done_s = math.inf
+        self._use(executor, mission=executor)
 
     @property
     def mission_landing(self) -> bool:

@@ -298,19 +298,7 @@ class OffboardReference:
         self._decided = None       # (jx, jy, jz, yaw_accel) of the step from k, once decided
         self._active: OffboardSetpoint | None = None   # governs the steps being decided
         self._pending: list[tuple[float, OffboardSetpoint]] = []
-        self._newest: OffboardSetpoint | None = None
-        self._newest_s = -math.inf
-
-    # -- what the commander and navigator read ---------------------------------------
-    @property
-    def setpoint(self) -> OffboardSetpoint | None:
-        """The newest setpoint given to ``set`` (None before the first)."""
-        return self._newest
-
-    @property
-    def last_setpoint_s(self) -> float:
-        """When the newest setpoint was set [s, simulated]; -inf before the first."""
-        return self._newest_s
+        self._newest: OffboardSetpoint | None = None   # the last one set (peek's)
 
     def set(self, setpoint: OffboardSetpoint, t_s: float) -> None:
         """Take `setpoint` (received at `t_s` [s]) as the newest; it governs from the
@@ -320,7 +308,7 @@ class OffboardReference:
                             f"{type(setpoint).__name__} (a Refusal is not followed)")
         t_s = float(t_s)
         self._pending.append((t_s, setpoint))
-        self._newest, self._newest_s = setpoint, t_s
+        self._newest = setpoint
 
     def flat(self, t_s: float) -> FlatOutput:
         """The reference at `t_s` [s]: advances the state up to t_s (fresh arrays)."""

@@ -370,7 +370,9 @@ def test_without_a_setpoint_a_moving_start_brakes_to_rest():
     assert_continuous(0.001, P, V, A)
     assert np.abs(A[:, 2]).max() <= AMAX + TOL and np.abs(J).max() <= JMAX + TOL
     assert np.linalg.norm(V[-1]) < 1e-4 and abs(rate[-1]) < 1e-12
-    assert ref.setpoint is None and ref.last_setpoint_s == -math.inf
+    # no setpoint: peek says "here, at rest"
+    assert ref.peek(30.0).position_m == pytest.approx(P[-1], abs=1e-9)
+    assert not ref.peek(30.0).velocity_m_s.any()
 
 
 def test_deterministic_and_independent_of_how_often_it_is_asked():
@@ -427,7 +429,6 @@ def test_peek_shows_where_the_setpoint_leads():
     ref.set(setpoint(position=(0.0, 0.0, 1.0), velocity=(1.0, 0.0, 0.0), t=0.3), 0.3)
     p = ref.peek(0.5)
     assert p.position_m == pytest.approx([0.2, 0.0, 1.0]) and p.velocity_m_s[0] == 1.0
-    assert ref.last_setpoint_s == 0.3 and ref.setpoint.kind == "position_velocity"
 
 
 def test_set_refuses_a_refusal():
