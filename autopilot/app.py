@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.commander import Commander, command_param
+from autopilot.commander import Commander, InvalidParam, command_integer, command_param
 from autopilot.control.config import ControllerConfig
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.config import ConfigError
@@ -69,11 +70,6 @@ _WITHOUT_ESTIMATE = {"AUTOPILOT_VERSION", "HEARTBEAT", "MISSION_CURRENT",
                      "EXTENDED_SYS_STATE"}
 
 
-def _integer(x) -> int | None:
-    v = command_param(x)
-    return None if v is None or v != int(v) else int(v)
-
-
 class Autopilot:
     """The whole autopilot; ``run()`` until stopped."""
 
@@ -109,6 +105,7 @@ class Autopilot:
         self._last_mission_status = None
         self._mission_complete = False   # the last mission flown ran to its end
         self.refused_setpoints = 0
+        self.handler_errors = 0          # ground-station messages whose handler raised
         self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
         self._setpoint_wall_s = -math.inf  # when the last offboard setpoint came [s, wall]
         self._gps = None                 # the last GPS fix (GPS_RAW_INT)
@@ -352,35 +349,60 @@ class Autopilot:
 
     # -- ground stations -----------------------------------------------------------------
     def _serve_gcs(self, now: float) -> None:
-        sysid = self.cfg.system_id
         for link, msg in self.gcs.poll():
-            kind = msg.get_type()
-            if kind in ("COMMAND_LONG", "COMMAND_INT"):
-                if msg.target_system not in (0, sysid):
-                    continue
-                self._command(link, msg)
-            elif kind.startswith("PARAM_"):
-                replies = self.params.handle(msg, self._apply_param)
-                for name in self.params.pop_changes():
-                    print(f"autopilot: parameter {name} = {self.params.values[name]:g}",
-                          file=sys.stderr)
-                # A SET's answer goes to every link (the spec: other GCSs learn of it too).
-                send = self.gcs.send if kind == "PARAM_SET" else \
-                    (lambda m, link=link: self.gcs.reply(link, m))
-                for reply in replies:
-                    send(reply)
-            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                self._offboard_setpoint(msg)
-            elif kind.startswith("MISSION_"):
-                replies = self.missions.handle(msg, now)
-                if replies:
-                    self._mission_link = link
-                for reply in replies:
-                    self.gcs.reply(link, reply)
-                self._mission_events()
+            try:
+                self._gcs_message(link, msg, now)
+            except Exception as error:     # noqa: BLE001 - no message may end the flight
+                self._handler_failed(link, msg, error)
         if self._mission_link is not None:
             for reply in self.missions.tick(now):
                 self.gcs.reply(self._mission_link, reply)
+
+    def _handler_failed(self, link, msg, error: Exception) -> None:
+        """A handler raised: answer the sender with the protocol's failure, say it,
+        count it, and fly on (the process is the vehicle's only controller)."""
+        self.handler_errors += 1
+        kind = msg.get_type()
+        print(f"autopilot: error handling {kind}: {error!r}", file=sys.stderr)
+        traceback.print_exc(file=sys.stderr)
+        self.commander.say(mavlink.MAV_SEVERITY_CRITICAL, f"Internal error #{self.handler_errors} on {kind}, refused")
+        mav = self.gcs.mav
+        try:
+            if kind in ("COMMAND_LONG", "COMMAND_INT"):
+                self.gcs.reply(link, mav.command_ack_encode(
+                    msg.command, mavlink.MAV_RESULT_FAILED, 0, 0,
+                    msg.get_srcSystem(), msg.get_srcComponent()))
+            elif kind.startswith("MISSION_"):
+                self.gcs.reply(link, mav.mission_ack_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ERROR,
+                    getattr(msg, "mission_type", mavlink.MAV_MISSION_TYPE_MISSION)))
+        except Exception:                   # noqa: BLE001 - the answer is best effort
+            traceback.print_exc(file=sys.stderr)
+
+    def _gcs_message(self, link, msg, now: float) -> None:
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.target_system in (0, self.cfg.system_id):
+                self._command(link, msg)
+        elif kind.startswith("PARAM_"):
+            replies = self.params.handle(msg, self._apply_param)
+            for name in self.params.pop_changes():
+                print(f"autopilot: parameter {name} = {self.params.values[name]:g}",
+                      file=sys.stderr)
+            # A SET's answer goes to every link (the spec: other GCSs learn of it too).
+            send = self.gcs.send if kind == "PARAM_SET" else \
+                (lambda m, link=link: self.gcs.reply(link, m))
+            for reply in replies:
+                send(reply)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._offboard_setpoint(msg)
+        elif kind.startswith("MISSION_"):
+            replies = self.missions.handle(msg, now)
+            if replies:
+                self._mission_link = link
+            for reply in replies:
+                self.gcs.reply(link, reply)
+            self._mission_events()
 
     def _offboard_setpoint(self, msg) -> None:
         """SET_POSITION_TARGET_LOCAL_NED: to the commander, or refused with a reason (said
@@ -423,7 +445,12 @@ class Autopilot:
         t = self._estimate.time_s if self._estimate is not None else 0.0
         replies = []
         if msg.command in _MESSAGE_COMMANDS:
-            result = self._message_command(msg.command, params, t, replies)
+            try:
+                result = self._message_command(msg.command, params, t, replies)
+            except InvalidParam as bad:
+                self.commander.say(mavlink.MAV_SEVERITY_WARNING,
+                                   f"Command {msg.command} denied: {bad}")
+                result, replies = mavlink.MAV_RESULT_DENIED, []
         else:
             result = self.commander.handle_command(msg.command, params, t)
         # The ACK first, then what was asked for (MAVLink's message-request order).
@@ -442,7 +469,7 @@ class Autopilot:
         if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             replies.append(self._message("AUTOPILOT_VERSION", t, self._estimate))
             return mavlink.MAV_RESULT_ACCEPTED
-        msg_id = _integer(params[0])
+        msg_id = command_integer(params[0])
         if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if msg_id == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:  # param2: whose interval
                 return self._message_command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, params[1:],
@@ -474,7 +501,7 @@ class Autopilot:
     def close(self) -> None:
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
               f"malformed sim {self.sim.malformed}, gcs {self.gcs.malformed}, offboard setpoints "
-              f"refused {self.refused_setpoints}; cycle p50 "
+              f"refused {self.refused_setpoints}, handler errors {self.handler_errors}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",
               file=sys.stderr)
         self.sim.close()

@@ -18,9 +18,10 @@ import numpy as np
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode, mode_from_custom
-from autopilot.navigator import Navigator
+from autopilot.navigator import TAKEOFF_HEIGHT_RANGE_M, Navigator
 
-__all__ = ["Commander", "CommanderSettings", "FORCE_DISARM_MAGIC", "command_param"]
+__all__ = ["Commander", "CommanderSettings", "FORCE_DISARM_MAGIC", "InvalidParam",
+           "command_param", "command_integer"]
 
 FORCE_DISARM_MAGIC = 21196   # param2 of ARM_DISARM that overrides the checks (MAVLink spec)
 # Landed: the reference is on the ground and, low-passed over LANDED_FILTER_S (GPS
@@ -124,7 +125,12 @@ class Commander:
         }.get(command)
         if handler is None:
             return MAV.MAV_RESULT_UNSUPPORTED
-        return handler(params, t_s)
+        try:
+            return handler(params, t_s)
+        except InvalidParam as bad:
+            # MAV_RESULT_DENIED: supported, but invalid parameters (the MAVLink spec)
+            self.say(MAV.MAV_SEVERITY_WARNING, f"Command {command} denied: {bad}")
+            return MAV.MAV_RESULT_DENIED
 
     def _arm_disarm(self, p, t_s) -> int:
         force = command_param(p[1]) == FORCE_DISARM_MAGIC
@@ -170,21 +176,26 @@ class Commander:
     def _takeoff(self, p, t_s) -> int:
         # param7 is the altitude AMSL (PX4); NaN: the default takeoff height.
         alt_amsl = command_param(p[6])
+        height = None
         if alt_amsl is not None and self.origin is not None:
-            self._pending_takeoff_alt = alt_amsl - self.origin[2] - float(self.nav.home_m[2])
-        else:
-            self._pending_takeoff_alt = None
+            height = alt_amsl - self.origin[2] - float(self.nav.home_m[2])
+            lo, hi = TAKEOFF_HEIGHT_RANGE_M
+            if height > hi:
+                raise InvalidParam(f"takeoff to {height:.3g} m, above {hi:g} m")
+            height = max(lo, height)   # PX4 too: never below the minimum clearance
+        self._pending_takeoff_alt = height
         return self.set_mode(FlightMode.AUTO_TAKEOFF, t_s)
 
     def _do_set_mode(self, p, t_s) -> int:
-        base, main, sub = command_param(p[0]), command_param(p[1]), command_param(p[2])
-        if base is None or not int(base) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main is None:
+        base, main = command_integer(p[0]), command_integer(p[1])
+        sub = command_integer(p[2]) or 0
+        if base is None or not base & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main is None:
             self.say(MAV.MAV_SEVERITY_WARNING, "Mode change denied: use PX4 custom modes")
             return MAV.MAV_RESULT_DENIED
-        mode = mode_from_custom(int(main), int(sub or 0))
+        mode = mode_from_custom(main, sub)
         if mode is None:
             self.say(MAV.MAV_SEVERITY_WARNING,
-                     f"Mode change denied: mode {int(main)}/{int(sub or 0)} not supported")
+                     f"Mode change denied: mode {main}/{sub} not supported")
             return MAV.MAV_RESULT_DENIED  # a known command with a mode we do not fly
         return self.set_mode(mode, t_s)
 
@@ -305,7 +316,32 @@ class Commander:
         return self._filtered
 
 
+class InvalidParam(ValueError):
+    """A command parameter that no reading makes valid (infinite, not an integer where
+    one is needed, out of range): the command is DENIED and says why."""
+
+
+#: Integer command parameters travel as float32; past 2^24 they are not exact.
+_INTEGER_LIMIT = 2 ** 24
+
+
 def command_param(x) -> float | None:
-    """A command parameter, or None when it is NaN (unused, as MAVSDK sends it)."""
+    """A command parameter, or None when it is NaN (unused, as MAVSDK sends it);
+    InvalidParam when it is infinite."""
     x = float(x)
-    return None if math.isnan(x) else x
+    if math.isnan(x):
+        return None
+    if math.isinf(x):
+        raise InvalidParam(f"parameter {x} is not finite")
+    return x
+
+
+def command_integer(x) -> int | None:
+    """An integer command parameter (a mode, a message id), or None when NaN;
+    InvalidParam when it is not a whole number that float32 carries exactly."""
+    v = command_param(x)
+    if v is None:
+        return None
+    if v != round(v) or abs(v) > _INTEGER_LIMIT:
+        raise InvalidParam(f"parameter {v:g} is not an integer")
+    return int(v)

@@ -19,9 +19,14 @@ import numpy as np
 from autopilot.control.trajectory import FlatOutput, Hold, Land, LineTo, Takeoff, Trajectory
 from autopilot.offboard import OffboardReference
 
-__all__ = ["NavigatorSettings", "Navigator"]
+__all__ = ["NavigatorSettings", "Navigator", "TAKEOFF_HEIGHT_RANGE_M"]
 
 OFFBOARD_FLOOR_M = 0.1     # offboard references end this far below home at the lowest
+
+
+#: Takeoff height above home a command or MIS_TAKEOFF_ALT may ask for [m]: at least 1 m,
+#: above the 0.5 m airborne height; at most 100 m.
+TAKEOFF_HEIGHT_RANGE_M = (1.0, 100.0)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from autopilot.commander import CommanderSettings
 from autopilot.config import ConfigError, Limits, lookup, number, read_toml
 from autopilot.control.config import Q_LIMITS, R_LIMITS, RATE_LIMITS, ControllerConfig
 from autopilot.mission.executor import MissionDefaults
-from autopilot.navigator import NavigatorSettings
+from autopilot.navigator import TAKEOFF_HEIGHT_RANGE_M, NavigatorSettings
 from autopilot.vehicle.params import VehicleParams
 
 __all__ = ["FromConfig", "ParamSpec", "PARAMS", "spec", "defaults", "controller_config",
@@ -129,7 +129,7 @@ PARAMS: tuple[ParamSpec, ...] = (
              "must match the simulator's vehicle.toml"),
     _vehicle("MOT_SPD_MIN", "rotor_speed_min_rad_s", "disarmed",
              "Armed idle rotor speed, the mixer's floor; only while disarmed"),
-    ParamSpec("MIS_TAKEOFF_ALT", "m", 1.0, 100.0,
+    ParamSpec("MIS_TAKEOFF_ALT", "m", *TAKEOFF_HEIGHT_RANGE_M,
               "Takeoff height above home when NAV_TAKEOFF gives none (MAVSDK "
               "Action.set_takeoff_altitude writes it) (NavigatorSettings.takeoff_altitude_m); "
               "at least 1 m, above the 0.5 m airborne height", "live",
