@@ -229,19 +229,28 @@ def test_mavsdk_set_rate_changes_the_stream_interval(ground):
 
     async def body(drone):
         # WHEN MAVSDK asks for GLOBAL_POSITION_INT at 2 Hz (SET_MESSAGE_INTERVAL, 500 ms)
-        await within(drone.telemetry.set_rate_position(2.0), 10, "set_rate_position")
-        await asyncio.sleep(0.25)           # what was on its way at 10 Hz
         t = time.monotonic()
-        await asyncio.sleep(1.0)            # ~8 simulated seconds
-        stamps = [m.time_boot_ms for m in gcs.messages("GLOBAL_POSITION_INT", t)]
+        await within(drone.telemetry.set_rate_position(2.0), 10, "set_rate_position")
+        # (the vehicle sent our watcher everything up to its ACK before the ACK: read it
+        # all, and the newest time_boot_ms is within a 25 Hz stream's 40 ms of the
+        # simulated time the new rate took effect at)
+        while gcs.recv(0.001) is not None:
+            pass
+        changed_ms = gcs.sim_ms
+        # skip the one message the change sends at once; then 3 s of simulated time
+        after_ms = changed_ms + 500
+        await watched(gcs, "GLOBAL_POSITION_INT", t, 30,
+                      lambda m: m.time_boot_ms >= after_ms + 3000, "3 s after the change")
+        stamps = [m.time_boot_ms for m in gcs.messages("GLOBAL_POSITION_INT", t)
+                  if m.time_boot_ms > after_ms]
         spacing = [b - a for a, b in zip(stamps, stamps[1:])]
         await within(drone.telemetry.set_rate_position(10.0), 10, "restore the rate")
         return spacing
-    spacing = sdk.run(stack, body, 30)
+    spacing = sdk.run(stack, body, 60)
     # THEN the vehicle sends it every 500 ms of simulated time (the watcher sees it too:
-    # the rate is the vehicle's, not the link's)
+    # the rate is the vehicle's, not the link's), on its grid: exactly 500 ms apart
     assert len(spacing) >= 5
-    assert all(abs(s - 500) <= 4 for s in spacing), spacing
+    assert all(s == 500 for s in spacing), spacing
     cmd = sdk.tap.commands(M.MAV_CMD_SET_MESSAGE_INTERVAL)
     assert any(m.param1 == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and m.param2 == 500000
                for m in cmd)

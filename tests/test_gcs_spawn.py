@@ -95,17 +95,21 @@ def test_a_child_that_exits_is_reported_with_its_log(tmp_path):
 
 
 def test_stop_escalates_to_sigterm_and_sigkill(tmp_path):
-    ignore_int = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(60)"
+    ignore_int = ("import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                  "print('ready', flush=True); time.sleep(60)")
     ignore_all = ("import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
                   "signal.signal(signal.SIGTERM, signal.SIG_IGN); print('ready', flush=True); "
                   "time.sleep(60)")
     children = Children(stop_timeout_s=0.5)
     children.start("stubborn", [sys.executable, "-c", ignore_int], tmp_path / "a.log")
     children.start("deaf", [sys.executable, "-c", ignore_all], tmp_path / "b.log")
-    deadline = time.monotonic() + 10   # let both install their handlers
-    while "ready" not in (tmp_path / "b.log").read_text() and time.monotonic() < deadline:
+    # both say "ready" once their handlers are in (no fixed sleep: a loaded machine may
+    # take longer to start Python)
+    logs = [tmp_path / "a.log", tmp_path / "b.log"]
+    deadline = time.monotonic() + 20
+    while not all("ready" in log.read_text() for log in logs):
+        assert time.monotonic() < deadline, "the children never installed their handlers"
         time.sleep(0.02)
-    time.sleep(0.2)
     codes = children.stop()
     assert codes == {"stubborn": -signal.SIGTERM, "deaf": -signal.SIGKILL}
     assert children.stop() == codes   # idempotent

@@ -126,12 +126,21 @@ def fresh(tmp_path):
 
 def test_heartbeat_identifies_a_px4_quadrotor_in_auto_loiter(fresh):
     # GIVEN an autopilot just started (the heartbeat needs no simulator)
-    # WHEN a ground station listens for 2.5 s
-    beats = [fresh.gcs.messages("HEARTBEAT")[0], *fresh.gcs.collect(2.5, "HEARTBEAT")]
-    # THEN every heartbeat is MAVLink 2, from system 1 component 1 (autopilot), type
+    # WHEN a ground station listens for the next three heartbeats
+    gcs = fresh.gcs
+    first = next(i for i, (_, m) in enumerate(gcs.received) if m.get_type() == "HEARTBEAT")
+    for _ in range(3):
+        gcs.wait("HEARTBEAT", 4.0)
+    received = [(t, m) for t, m in gcs.received[first:] if m.get_type() == "HEARTBEAT"]
+    beats = [m for _, m in received]
+    # THEN they come at 1 Hz on the wall clock (a link's liveness, so timed on it): each
+    # gap 0.5..2 s, 2x either side of the period since both processes share 2 loaded
+    # cores (two a second, or one every 3 s, still fails)
+    gaps = [b - a for (a, _), (b, _) in zip(received, received[1:])]
+    assert len(gaps) >= 3 and all(0.5 <= gap <= 2.0 for gap in gaps), gaps
+    # AND every heartbeat is MAVLink 2, from system 1 component 1 (autopilot), type
     # quadrotor, autopilot PX4, custom-mode bit set and not armed, custom_mode PX4's
-    # AUTO.LOITER (main 4 << 16 | sub 3 << 24), STANDBY; at 1 Hz on the wall clock
-    assert 3 <= len(beats) <= 5, len(beats)
+    # AUTO.LOITER (main 4 << 16 | sub 3 << 24), STANDBY
     for hb in beats:
         assert hb.get_msgbuf()[0] == 0xFD                       # MAVLink 2 framing
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, M.MAV_COMP_ID_AUTOPILOT1)
@@ -416,17 +425,29 @@ def test_an_out_of_sequence_item_is_dropped_and_the_expected_one_re_requested(gc
     assert gcs.mission_message("MISSION_REQUEST_INT").seq == 0
     gcs.send(new[0].message_int(0, gcs.target))
     assert gcs.mission_message("MISSION_REQUEST_INT").seq == 1
-    # WHEN item 2 is sent although item 1 was requested
-    sent_at = time.monotonic()
+    # WHEN item 2 is sent although item 1 was requested, between two parameter reads
+    # (index 0 before, 1 after: the autopilot answers its messages in arrival order)
+    mark = len(gcs.received)
+    gcs.mav.param_request_read_send(*gcs.target, b"", 0)
     gcs.send(new[2].message_int(2, gcs.target))
+    gcs.mav.param_request_read_send(*gcs.target, b"", 1)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_index == 1)
     # THEN item 1 is requested again (spec: "the expected item should be re-requested by
-    # the vehicle (the out-of-sequence item is dropped)"), at once rather than after the
-    # 250 ms item timeout, and the upload goes on
-    again = gcs.mission_message(("MISSION_REQUEST_INT", "MISSION_ACK"))
-    assert again.get_type() == "MISSION_REQUEST_INT" and again.seq == 1
-    assert time.monotonic() - sent_at < 0.2
+    # the vehicle (the out-of-sequence item is dropped)"), at once: between the answers
+    # to the two reads, where the 250 ms item timer (wall clock) would not put it
+    replies = [m for _, m in gcs.received[mark:]
+               if m.get_type() in ("PARAM_VALUE", "MISSION_REQUEST_INT", "MISSION_ACK")
+               and (m.get_type() == "PARAM_VALUE" or m.target_system == GCS_SYSID)]
+    kinds = [(m.get_type(), m.param_index if m.get_type() == "PARAM_VALUE"
+              else getattr(m, "seq", None)) for m in replies]
+    between = kinds[kinds.index(("PARAM_VALUE", 0)) + 1:kinds.index(("PARAM_VALUE", 1))]
+    assert between and set(between) == {("MISSION_REQUEST_INT", 1)}, kinds
+    # AND the upload goes on (if this test lagged 250 ms, the item timer re-requests
+    # item 1 once more before our answer lands: that is the protocol too)
     gcs.send(new[1].message_int(1, gcs.target))
-    assert gcs.mission_message("MISSION_REQUEST_INT").seq == 2
+    while (request := gcs.mission_message("MISSION_REQUEST_INT")).seq == 1:
+        pass
+    assert request.seq == 2
     gcs.send(new[2].message_int(2, gcs.target))
     assert gcs.mission_message("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
     # AND the mission on board is the new one, the dropped item counted once

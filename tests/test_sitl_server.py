@@ -119,6 +119,7 @@ class FakeAutopilot:
         self.rx = mavlink.MAVLink(None)
         self.last_time = None
         self.last_answer = None
+        self.answered_s = None
 
     def close(self):
         self.sock.close()
@@ -189,6 +190,7 @@ class FakeAutopilot:
     def answer(self, time_usec: int, rotors, armed: bool = True):
         self.last_answer = mavlink.MAVLink_hil_actuator_controls_message(
             time_usec, [float(c) for c in rotors] + [0.0] * 12, ARMED if armed else 0, 0)
+        self.answered_s = time.monotonic()   # wall time, just before the send
         self.send(self.last_answer)
 
     def fly(self, first: Frame, policy, frames: int) -> list[Frame]:
@@ -218,6 +220,17 @@ def autopilot_factory():
 
 def _hold(rotors, armed=True):
     return lambda frame: (rotors, armed)
+
+
+RESEND_S = 0.020   # sitl/server.py RESEND_TIMEOUT_S: a link timeout, on the wall clock
+
+
+def _resend_count_bounds(window_s: float) -> tuple[float, float]:
+    """How many repeats of one frame `window_s` of wall time may bring: one every 20 ms,
+    widened 2x each way (every 10..40 ms) because both processes share 2 loaded cores: a
+    starved simulator resends late, a stalled test reads a burst. Never resending, or
+    resending on every poll, still fails."""
+    return window_s / (2 * RESEND_S) - 1, window_s / (RESEND_S / 2) + 1
 
 
 def _counter(log: str, name: str) -> int:
@@ -391,18 +404,19 @@ def test_unanswered_frame_is_resent_and_a_stale_answer_dropped(sim_factory, auto
     ap = autopilot_factory(sim.port)
     frames = ap.fly(ap.connect(), _hold([0.0] * 4, armed=False), 5)
     current = frames[-1].time_usec
-    # WHEN the current frame is not answered for 0.3 s
+    # WHEN the current frame is not answered for 0.4 s (wall)
     resent = []
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.3:
+    while time.monotonic() - t0 < 0.4:
         msg = ap.recv(0.05)
         if msg is not None and msg.get_type() == "HIL_SENSOR":
-            resent.append((time.monotonic(), msg.time_usec))
-    # THEN the same frame comes again every ~20 ms with the same time_usec: no step
-    assert 8 <= len(resent) <= 16, resent
-    assert {t for _, t in resent} == {current}
-    gaps = [b[0] - a[0] for a, b in zip(resent, resent[1:])]
-    assert min(gaps) > 0.012 and 0.017 < sum(gaps) / len(gaps) < 0.03
+            resent.append(msg.time_usec)
+    # THEN the same frame comes again with the same time_usec (no step), every ~20 ms:
+    # ~19 times, 9..41 allowed (_resend_count_bounds). (Gaps between single receipts
+    # are not checked: a stalled test reads two resends back to back.)
+    assert set(resent) == {current}
+    low, high = _resend_count_bounds(0.4)
+    assert low <= len(resent) <= high, len(resent)
     # AND WHEN an answer for an old frame comes, the sim still does not step
     ap.answer(current - 4000, [0.0] * 4, armed=False)
     msg = None
@@ -535,10 +549,14 @@ def test_nan_and_out_of_range_controls_are_made_safe_and_counted(sim_factory, au
     assert sim.stop() == 0
     truth = read_truth(sim.truth)
     # THEN NaN and -0.5 stop their rotors, 1.5 is clamped to the top speed, 0.5 is half,
-    # and the exit log counts 40 NaN commands
+    # and the exit log counts 40 NaN commands. After 40 frames (0.16 s = 8 tau of the 20 ms
+    # lag, from rest) a rotor is at 1 - e^-8 of its command: 1.5 clamped to 877 rad/s
+    # gives 876.706 (unclamped, 1315.5 rad/s, it would be 1315.06), 0.5 gives 438.353.
+    lag = 1.0 - math.exp(-0.16 / 0.02)
+    assert truth["time_s"][-1] == pytest.approx(0.16)
     assert max(truth["omega1_rad_s"]) == 0.0 and max(truth["omega3_rad_s"]) == 0.0
-    assert 0.99 * 877.0 < truth["omega2_rad_s"][-1] <= 877.0
-    assert truth["omega4_rad_s"][-1] == pytest.approx(0.5 * 877.0, rel=1e-3)
+    assert truth["omega2_rad_s"][-1] == pytest.approx(877.0 * lag, rel=1e-9)
+    assert truth["omega4_rad_s"][-1] == pytest.approx(0.5 * 877.0 * lag, rel=1e-9)
     assert _counter(sim.log, "NaN commands") == 40
 
 
@@ -557,48 +575,92 @@ def _pump(ap, seconds, command=None):
     return frames
 
 
+def _pump_until(ap, done, command=None, timeout_s: float = 10.0, what: str = ""):
+    """Read frames (answering each with `command` if given) until ``done(frames)``, the
+    time_usec read so far; returns them."""
+    frames = []
+    deadline = time.monotonic() + timeout_s
+    while not done(frames):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not within {timeout_s:g} s (wall): {what}")
+        msg = ap.recv(0.05)
+        if msg is not None and msg.get_type() == "HIL_SENSOR":
+            frames.append(msg.time_usec)
+            if command is not None:
+                ap.answer(msg.time_usec, command)
+    return frames
+
+
+def _pump_sim(ap, after_usec: int, sim_s: float, command=None):
+    """Read frames (answering each with `command` if given) until `sim_s` of simulated
+    time has passed since frame `after_usec`; their time_usec."""
+    end = after_usec + round(sim_s * 1e6)
+    return _pump_until(ap, lambda f: bool(f) and f[-1] >= end, command,
+                       timeout_s=10.0 + 20 * sim_s, what=f"{sim_s:g} s of simulated time")
+
+
+# Below 1x so that a factor of 2 either side (the slack a loaded 2-core machine needs)
+# still tells pacing from a simulator that ignores --speed (1x) and from one that runs
+# unpaced: `--speed 1000` (unpaced in effect) made 2.7x, and `--speed 5` only 3.0x, when
+# measured with this file's FakeAutopilot answering for 1 s while other test runs loaded
+# the machine (so 5x could not be tested there); 0.4x measured 0.39-0.40x.
+SLOW = 0.4
+
+
 def test_real_time_mode_paces_frames_and_cuts_motors_without_commands(sim_factory,
                                                                       autopilot_factory):
-    # GIVEN a simulator at 5x real time
-    sim = sim_factory("--speed", "5")
+    # GIVEN a simulator at 0.4x real time
+    sim = sim_factory("--speed", str(SLOW))
     ap = autopilot_factory(sim.port)
     ap.connect()
     # WHEN the autopilot commands the rotors to 0.5 for 0.6 s of wall time
     t0 = time.monotonic()
     times = _pump(ap, 0.6, [0.5] * 4)
     wall = time.monotonic() - t0
-    # THEN about 5 x 0.6 s = 3 s of simulated time went by (paced, not as fast as possible)
+    # THEN about 0.4 x 0.6 s = 0.24 s of simulated time went by: paced to the wall clock
+    # (the point of the mode, so measured on it), within 2x either way
     sim_s = (times[-1] - times[0]) / 1e6
-    assert sim_s == pytest.approx(5.0 * wall, rel=0.25)
-    # AND WHEN the commands stop for a second, the simulator keeps running, cuts the motors
-    # after 0.5 s and says so
-    _pump(ap, 1.0)
-    assert "motors cut" in sim.log
-    # AND WHEN commands return, it says so
-    _pump(ap, 0.3, [0.5] * 4)
+    assert SLOW / 2 * wall <= sim_s <= 2 * SLOW * wall, (sim_s, wall)
+    # AND WHEN the commands stop, the simulator keeps running and cuts the motors 0.5 s
+    # (wall) after the last command, and says so: never sooner (timed from just before
+    # our last send), and within 2 s (4x)
+    last_command_s = ap.answered_s
+    quiet = _pump_until(ap, lambda f: "motors cut" in sim.log, timeout_s=2.0,
+                        what="the motor cut")
+    assert time.monotonic() - last_command_s >= 0.5
+    # (the rotors run down: 0.2 s of simulated time is 10 tau)
+    quiet += _pump_sim(ap, quiet[-1] if quiet else times[-1], 0.2)
+    assert quiet[-1] > times[-1]
+    # AND WHEN commands return, it says so (and they drive the rotors for 0.2 s simulated)
+    resumed = _pump_until(ap, lambda f: "actuator commands resumed" in sim.log, [0.5] * 4,
+                          what="commands resumed")
+    _pump_sim(ap, resumed[-1] if resumed else quiet[-1], 0.2, [0.5] * 4)
     assert sim.stop() == 0
-    assert "actuator commands resumed" in sim.log
     truth = read_truth(sim.truth)
     # the rotors ran at 0.5 x 877 before the cut, stopped after it, and spun up again
     omega = truth["omega1_rad_s"]
     assert max(omega) == pytest.approx(0.5 * 877.0, rel=1e-3)
-    stopped = [i for i, a in enumerate(truth["armed"]) if a == 0.0 and i > 100]
-    assert stopped and min(omega[stopped[0]:stopped[0] + 2000]) < 1.0
-    assert omega[-1] > 200.0
+    armed = list(truth["armed"])
+    cut = armed.index(0.0, armed.index(1.0))          # the first disarmed row after arming
+    assert min(omega[cut:]) < 1.0
+    assert omega[-1] == pytest.approx(0.5 * 877.0, rel=1e-3)
     assert _counter(sim.log, "motor cuts") == 1
 
 
 def test_real_time_mode_holds_the_last_command(sim_factory, autopilot_factory):
-    # GIVEN a real-time simulator whose autopilot sent a few commands
+    # GIVEN a real-time simulator whose autopilot commanded the rotors for 0.2 s
+    # (simulated: 10 tau of the motor lag)
     sim = sim_factory("--speed", "1")
     ap = autopilot_factory(sim.port)
-    ap.connect()
-    _pump(ap, 0.2, [0.5] * 4)
-    # WHEN no command comes for 0.3 s (less than the 0.5 s cut)
-    _pump(ap, 0.3)
+    first = ap.connect()
+    commanded = _pump_sim(ap, first.time_usec, 0.2, [0.5] * 4)
+    # WHEN no command comes for 0.15 s of simulated time (at 1x 0.15 s of wall time: a
+    # third of the 0.5 s cut, so that this test may lag 0.35 s before the stop)
+    _pump_sim(ap, commanded[-1], 0.15)
     assert sim.stop() == 0
     # THEN the rotors held their speed to the end and no cut was logged
     truth = read_truth(sim.truth)
+    assert truth["time_s"][-1] >= commanded[-1] / 1e6 + 0.15 - 1e-9
     assert truth["omega1_rad_s"][-1] == pytest.approx(0.5 * 877.0, rel=1e-3)
     assert "motors cut" not in sim.log
 
@@ -680,10 +742,11 @@ def test_hold_disarmed_after_stops_the_clock_until_armed_and_again_after_disarm(
         assert [f.time_usec for f in frames[-2:]] == [HOLD_US - 4000, HOLD_US]
         ap.answer(HOLD_US, [0.0] * 4, armed=False)
         # THEN the clock stands on the 0.1 s frame: for 0.4 s (wall) only it comes again,
-        # every ~20 ms, answered (disarmed) each time
+        # every ~20 ms (_resend_count_bounds), answered (disarmed) each time
         first_hold = _while_held(ap, 0.4)
+        low, high = _resend_count_bounds(0.4)
         assert set(first_hold) == {HOLD_US}
-        assert 10 <= len(first_hold) <= 24, first_hold
+        assert low <= len(first_hold) <= high, first_hold
         sim.wait_for_log("clock held at t=0.100 s")
         # AND WHEN the answer to the held frame carries the armed bit, the clock steps on
         ap.answer(HOLD_US, [0.5] * 4, armed=True)
@@ -696,18 +759,21 @@ def test_hold_disarmed_after_stops_the_clock_until_armed_and_again_after_disarm(
         assert disarm_us == 144_000
         ap.answer(disarm_us, [0.0] * 4, armed=False)
         second_hold = _while_held(ap, 0.4)
-        assert set(second_hold) == {disarm_us} and len(second_hold) >= 10
+        assert set(second_hold) == {disarm_us}
+        assert low <= len(second_hold) <= high, second_hold
         sim.wait_for_log("disarmed: clock held at t=0.144 s")
         assert sim.stop() == 0
         ap.repeats += len(_drain_sensor_frames(ap))
     finally:
         ap.close()
     # AND the exit line counts the repeats while held as "held", not as resends
-    # (every repeat the autopilot saw is one or the other; outside the holds it answered
-    # at once, so resends are at most a scheduling hiccup or two)
+    # (every repeat the autopilot saw is one or the other). A repeat in a hold is a
+    # resend only if it went out before the disarmed answer came in (this test stalled
+    # over 20 ms after the frame); half of each 0.4 s hold (2x) is allowed for that, so
+    # held repeats counted as resends (held 0) still fail.
     held, resends = _counter(sim.log, "held"), _counter(sim.log, "resends")
     assert held + resends == ap.repeats
-    assert held >= len(first_hold) + len(second_hold) - 2 and resends <= 2
+    assert held >= (len(first_hold) + len(second_hold)) / 2, (held, resends)
     assert "s of it held" in sim.log
     # AND truth.csv has one row per frame, each frame once however long it was held,
     # disarmed up to the held 0.1 s frame and ending with the disarm frame (armed: the
@@ -765,7 +831,7 @@ def test_the_accelerometer_feels_a_touchdown_within_its_range():
     from autopilot.vehicle.params import load_vehicle
     from sitl.dynamics import hover_state
     from sitl.sensors import load_sensor_config
-    from sitl.server import IMPACT_MAX_M_S2, Simulation
+    from sitl.server import Simulation
     vehicle = load_vehicle()
     sim = Simulation(vehicle, load_sensor_config("perfect"), seed=0)
     sim.x = hover_state((0.0, 0.0, 0.5))
@@ -783,8 +849,15 @@ def test_the_accelerometer_feels_a_touchdown_within_its_range():
     # the touchdown it would say -sqrt(2 g h) = -3.1 m/s, still sinking)
     assert abs(vertical[10]) < 1e-6 and vertical[-1] == pytest.approx(g)
     assert abs(sum((f - g) * dt for f in vertical)) < g * dt
-    # AND no reading leaves a +-16 g accelerometer's range (the spike is spread), and
-    # every truth message packed (its int16 fields are clamped)
-    assert max(vertical) <= (IMPACT_MAX_M_S2 + g) * (1 + 1e-6)   # float32 on the wire
-    assert sum(f > 2 * g for f in vertical) >= 2
+    # AND the spike is spread so that it stays in a +-16 g accelerometer's range: the
+    # vehicle lands in the 1 ms step from t = 0.319 s (0.5 - g t^2 / 2 crosses 0 at
+    # 0.3194 s) at g x 0.319 = 3.1262 m/s; 16 g0 x 4 ms = 0.62763 m/s a frame takes
+    # frames 80..83 (the first after the landing frame 79) to g + 16 g0 = 166.706 m/s^2
+    # and the last 0.61570 m/s to frame 84: g + 153.92. (Unspread, one frame would read
+    # 3.1262 / 0.004 + g = 791.4 m/s^2: 81 g.)
+    g0, v_land = 9.80665, g * 0.319
+    spike = [g + 16 * g0] * 4 + [g + (v_land - 4 * 16 * g0 * dt) / dt]
+    assert vertical[79] == 0.0 and vertical[85] == pytest.approx(g)
+    assert vertical[80:85] == pytest.approx(spike, rel=1e-6)          # float32 on the wire
+    # AND every truth message packed (its int16 fields are clamped)
     assert decoder.malformed == 0
