@@ -1,38 +1,60 @@
 # mixer.py - the paper's effectiveness matrix, forward mixing and inverse mixing with desaturation
 """Rotor speeds <-> wrench for the paper's "+" quadrotor.
 
-Rotor 1 is at the front (+x body), 2 left (+y), 3 back, 4 right; rotors 1 and 3 spin
-clockwise, 2 and 4 counter-clockwise. With ``s = omega**2`` (rotor speeds squared,
-[(rad/s)^2]) the wrench ``w = [T, tau_phi, tau_theta, tau_psi]`` ([N, N m, N m, N m])
-is ``w = M @ s`` with the paper's effectiveness matrix, exactly::
+Rotor 1 is at the front (+x body), 2 left (+y), 3 back, 4 right. Rotors 1 and 3 spin
+counter-clockwise seen from above (about +z body, FLU), 2 and 4 clockwise: the yaw row
+below (a rotor's reaction torque opposes its spin, so -cQ for rotors 1 and 3) and the
+plant's gyroscopic term (``sitl/dynamics.py``: rotor momentum Jr (w1 - w2 + w3 - w4) e_z)
+both say so; the paper's text calls 1 and 3 clockwise, and the equations are followed.
+With ``s = omega**2`` (rotor speeds squared, [(rad/s)^2]) the wrench
+``w = [T, tau_phi, tau_theta, tau_psi]`` ([N, N m, N m, N m]) is ``w = M @ s`` with the
+paper's effectiveness matrix, exactly::
 
     M = [[ cT,     cT,     cT,     cT   ],
          [ 0,      d cT,   0,     -d cT ],
          [-d cT,   0,      d cT,   0    ],
          [-cQ,     cQ,    -cQ,     cQ   ]]
 
-`InverseMixer` allocates a requested wrench with the inverse of ``M`` (computed once)
-and, when a rotor would need ``s_i`` outside ``[omega_min**2, omega_max**2]``, gives up
-parts of the request in this order:
+whose inverse is, per rotor, with ``c = T/4cT``, ``R = tau_phi/2dcT``,
+``P = tau_theta/2dcT`` and ``Y = tau_psi/4cQ``::
 
-1. Keep T, tau_phi and tau_theta; scale tau_psi toward zero (same sign) by the largest
-   factor in [0, 1] that makes all four rotors feasible. (That factor can exist even
-   when zero yaw is infeasible: yaw lifts one rotor pair, which may be what a large
-   roll or pitch torque needs; then roll/pitch are kept in full.)
-2. If no yaw factor in [0, 1] works: clip T into
-   ``[4 cT omega_min**2, 4 cT omega_max**2]``, then scale (tau_phi, tau_theta) together,
-   keeping their direction, by the largest feasible factor in [0, 1].
-3. Re-add as much of tau_psi as then fits (possibly none).
+    s1 = c - P - Y     s2 = c + R + Y     s3 = c + P - Y     s4 = c - R + Y
 
-Each ``s_i`` is affine in a scale factor ``k`` (``s_i = base_i + k dir_i``), so every
-"largest feasible factor" is the upper end of an intersection of four intervals: exact
-and cheap, no iteration.
+`InverseMixer` allocates a requested wrench with that inverse. When a rotor would need
+``s_i`` outside ``[omega_min**2, omega_max**2]`` it keeps the wrench
+``[T', k tau_phi, k tau_theta, m tau_psi]`` defined by, in order of priority:
+
+1. Thrust: ``T' = T`` clipped into ``[4 cT omega_min**2, 4 cT omega_max**2]`` (outside
+   that range no torque at all can be made; inside it T is kept exactly).
+2. Roll and pitch: ``k`` is the largest factor in [0, 1] for which SOME yaw factor
+   ``m`` in [0, 1] makes all four rotors feasible. Roll and pitch are scaled together,
+   so the tilt direction is kept.
+3. Yaw: ``m`` is the largest factor in [0, 1] that is feasible with that ``k``.
+
+This is the lexicographic (prioritised) optimum: roll/pitch are never cut while any
+reduction of yaw, partial or total, would let more of them fit, and yaw is never cut
+further than the roll/pitch kept require. The subtle case: yaw shifts the mean of each
+rotor pair (1, 3 by -Y, 2, 4 by +Y), so a yaw of the right sign moves a pair away from
+the bound that limits its roll or pitch, and a larger roll/pitch fits WITH part of the
+yaw than with none. E.g. at hover the floor is nearer than the ceiling, so a pitch that
+drives rotor 1 to the floor gains from a negative yaw (it lifts 1 and 3) until the pair
+1/3 spans exactly [omega_min**2, omega_max**2]; the yaw beyond that is given up, even
+if all of it would fit with a smaller pitch. (The older order, roll/pitch scaled at
+zero yaw and yaw re-added afterwards, as PX4's sequential desaturation and ArduPilot's
+matrix mixer do, leaves that roll/pitch authority unused.) When the full roll/pitch
+fits with some yaw, step 2 gives k = 1 and step 3 keeps the most yaw with it.
+
+With ``p = |P|``, ``r = |R|``, ``u = m Y`` and ``c`` (after the clip) in
+``[s_min, s_max]``, ``A = c - s_min``, ``B = s_max - c``, the four rotors are feasible
+iff ``p k - B <= u <= A - p k`` (pair 1/3) and ``r k - A <= u <= B - r k`` (pair 2/4),
+with ``u`` between 0 and Y. Eliminating ``u`` (every lower bound below every upper
+bound) gives ``k`` in closed form; ``u`` is then the end of its interval towards Y.
+Exact, a few float operations, no iteration.
 
 Why this order: thrust and roll/pitch torque keep the vehicle in the air and level,
 and a quadrotor's yaw authority (cQ, about 6 times smaller than d cT here) is the
-weakest and the least urgent, so yaw is given up first, as PX4's control allocator
-and ArduPilot's motor mixer do. Thrust is clipped before roll/pitch are reduced
-because no torque at all can be made at a thrust outside the feasible range.
+weakest and the least urgent, so yaw is given up first. Thrust is kept (not traded for
+attitude, as PX4 and ArduPilot may do) because the LQR's altitude loop asked for it.
 
 Rotors are never clipped one by one into a different torque: the returned speeds
 produce exactly `MixResult.wrench_achieved` (the final clamp into the bounds only
@@ -124,25 +146,6 @@ class MixResult:
     wrench_achieved: np.ndarray
 
 
-def _largest_scale(base: list[float], dirn: list[float], s_min: float, s_max: float,
-                   tol: float) -> tuple[float, float]:
-    """Feasible interval [lo, hi] of k in [0, 1] with ``s_min <= base + k dirn <= s_max``.
-
-    Returns ``lo > hi`` when no k in [0, 1] is feasible.
-    """
-    lo, hi = 0.0, 1.0
-    for b, d in zip(base, dirn):
-        if d > 0.0:
-            hi = min(hi, (s_max - b) / d)
-            lo = max(lo, (s_min - b) / d)
-        elif d < 0.0:
-            hi = min(hi, (s_min - b) / d)
-            lo = max(lo, (s_max - b) / d)
-        elif b < s_min - tol or b > s_max + tol:
-            return 1.0, 0.0
-    return lo, hi
-
-
 class InverseMixer:
     """Wrench -> rotor speeds, by the inverse effectiveness matrix plus desaturation.
 
@@ -175,7 +178,15 @@ class InverseMixer:
         minv[np.abs(minv) < 1e-12 * np.abs(minv).max()] = 0.0
         self._minv = minv
         self._m_rows = tuple(tuple(row) for row in self._m.tolist())
-        self._minv_rows = tuple(tuple(row) for row in minv.tolist())
+        # The hot path uses the inverse's structure (module docstring): one coefficient
+        # each for thrust, roll/pitch and yaw. Taken from the inverse itself, and the
+        # inverse checked to have that structure, so the two cannot drift apart.
+        a_t, a_rp, a_y = minv[0, 0], minv[2, 2], minv[1, 3]
+        pattern = np.array([[a_t, 0.0, -a_rp, -a_y], [a_t, a_rp, 0.0, a_y],
+                            [a_t, 0.0, a_rp, -a_y], [a_t, -a_rp, 0.0, a_y]])
+        if not np.allclose(minv, pattern, rtol=1e-9, atol=0.0):
+            raise ValueError("the effectiveness matrix is not the paper's '+' layout")
+        self._a_t, self._a_rp, self._a_y = float(a_t), float(a_rp), float(a_y)
         self._omega_min = w_min
         self._omega_max = w_max
         self._s_min = w_min * w_min
@@ -249,33 +260,44 @@ class InverseMixer:
                 and math.isfinite(tau_psi)):
             raise ValueError(f"wrench must be finite, got {list(wrench)}")
         s_min, s_max, tol = self._s_min, self._s_max, self._tol
-        # Per rotor: s_i = thrust part + roll/pitch part + yaw part.
-        thrust = [r[0] * t for r in self._minv_rows]
-        rollpitch = [r[1] * tau_phi + r[2] * tau_theta for r in self._minv_rows]
-        yaw = [r[3] * tau_psi for r in self._minv_rows]
-        s = [a + b + c for a, b, c in zip(thrust, rollpitch, yaw)]
-
-        saturated = False
-        for si in s:
-            if si < s_min - tol or si > s_max + tol:
-                saturated = True
-                break
+        a_rp = self._a_rp
+        c = self._a_t * t
+        rr = a_rp * tau_phi      # roll part: +rr on rotor 2, -rr on rotor 4
+        pp = a_rp * tau_theta    # pitch part: +pp on rotor 3, -pp on rotor 1
+        y = self._a_y * tau_psi  # yaw part: +y on rotors 2, 4, -y on 1, 3
+        s = [c - pp - y, c + rr + y, c + pp - y, c - rr + y]
+        lo_ok, hi_ok = s_min - tol, s_max + tol
+        saturated = not (lo_ok <= s[0] <= hi_ok and lo_ok <= s[1] <= hi_ok
+                         and lo_ok <= s[2] <= hi_ok and lo_ok <= s[3] <= hi_ok)
         if saturated:
-            base = [a + b for a, b in zip(thrust, rollpitch)]
-            # 1. Keep T and roll/pitch, give up yaw only as much as needed.
-            lo, hi = _largest_scale(base, yaw, s_min, s_max, tol)
-            if lo <= hi:
-                s = [b + hi * y for b, y in zip(base, yaw)]
+            # 1. Thrust kept, clipped only if itself out of range.
+            c = min(max(c, s_min), s_max)
+            a = c - s_min          # room below the common thrust level
+            b = s_max - c          # room above it
+            p, r = abs(pp), abs(rr)
+            u_lo, u_hi = (0.0, y) if y >= 0.0 else (y, 0.0)
+            # 2. Largest k with some u in [u_lo, u_hi]: u's lower bounds
+            # (p k - b, r k - a, u_lo) each below its upper bounds (a - p k, b - r k,
+            # u_hi). Numerators are >= 0, so k stays in [0, 1].
+            k = 1.0
+            q = p if p > r else r
+            if q > 0.0:
+                k = min(k, 0.5 * (a + b) / q)
+                k = min(k, 2.0 * min(a, b) / (p + r))
+            if p > 0.0:
+                k = min(k, min(b + u_hi, a - u_lo) / p)
+            if r > 0.0:
+                k = min(k, min(a + u_hi, b - u_lo) / r)
+            # 3. The most yaw that fits with that k: the end of u's interval towards y.
+            if y > 0.0:
+                u = max(min(a - p * k, b - r * k, u_hi), 0.0)
+            elif y < 0.0:
+                u = min(max(p * k - b, r * k - a, u_lo), 0.0)
             else:
-                # 2. Clip T, then scale roll/pitch together. At k = 0 all rotors are
-                # equal and within bounds, so the feasible interval contains 0.
-                t_clipped = min(max(t, self._thrust_min), self._thrust_max)
-                thrust = [r[0] * t_clipped for r in self._minv_rows]
-                _, k_rp = _largest_scale(thrust, rollpitch, s_min, s_max, tol)
-                base = [a + max(k_rp, 0.0) * b for a, b in zip(thrust, rollpitch)]
-                # 3. Re-add what yaw fits; k = 0 is again feasible.
-                _, k_yaw = _largest_scale(base, yaw, s_min, s_max, tol)
-                s = [b + max(k_yaw, 0.0) * y for b, y in zip(base, yaw)]
+                u = 0.0
+            pp *= k
+            rr *= k
+            s = [c - pp - u, c + rr + u, c + pp - u, c - rr + u]
 
         # Clamp only absorbs round-off (the scales above made every s_i feasible).
         omega = [math.sqrt(min(max(si, s_min), s_max)) for si in s]
