@@ -469,17 +469,24 @@ def test_closed_loop_5_m_step_tracks_without_saturating():
     from experiments.inprocess import fly
     from sitl.dynamics import hover_state
 
+    # GIVEN the project's plant, LQR and mixer hovering at 5 m, and an offboard setpoint
     vehicle, config = load_vehicle(), load_controller()
     controller, _ = design_controller(vehicle, config)
     start = FlatOutput.at_rest((0.0, 0.0, 5.0))
     ref = OffboardReference(start, 0.0)
     ref.set(setpoint(position=(5.0, 0.0, 7.0), yaw=0.5), 0.0)   # 5 m east, 2 m up, turn
+    # WHEN it flies the smoothed reference for 15 s
     log = fly(vehicle, controller,
               lambda t: setpoint_from_flat(ref.flat(t), vehicle, time_s=t),
               hover_state((0.0, 0.0, 5.0)), 15.0, control_hz=config.rate_hz)
     t, X, X_ref, _ = log.arrays()
+    # Deterministic in-process run (no noise, true state); measured with this test's own
+    # flight: worst tracking error 0.713 mm (t = 0.55 s), 0 saturated cycles of 3750,
+    # 0.0768 mm from the target at 15 s (the reference itself is 0.075 mm short of it).
+    # Headroom rel 0.2.
+    # THEN it tracks to the measured error, never saturates, and arrives
     assert log.diverged_at_s is None
     err = np.linalg.norm(X[:, 0:3] - X_ref[:, 0:3], axis=1)
-    assert err.max() < 0.005                      # measured 0.7 mm
-    assert np.mean(log.saturated) < 0.01          # measured 0
-    assert np.linalg.norm(X[-1, 0:3] - (5.0, 0.0, 7.0)) < 0.02
+    assert err.max() == pytest.approx(0.000713, rel=0.2)
+    assert not any(log.saturated)
+    assert np.linalg.norm(X[-1, 0:3] - (5.0, 0.0, 7.0)) == pytest.approx(7.68e-5, rel=0.2)

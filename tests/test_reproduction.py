@@ -23,13 +23,26 @@ def results(out_dir):
     return json.loads((out_dir / "paper.json").read_text())
 
 
-def test_paper_start_ten_metres_off_its_reference_flips(results):
-    # The paper starts hovering at the origin while its reference starts at (0, 10, 0):
-    # the LQR asks for a huge roll and the vehicle turns over within a fraction of a second.
-    for case in ("paper_as_written", "paper_with_motor_limits"):
-        r = results[case]
-        assert r["diverged"] and r["diverged_at_s"] < 1.0
-        assert r["peak_tilt_deg"] > 90.0
+# Pinned figures: deterministic in-process runs (no noise, true state), measured with
+# `python -m experiments.reproduce_paper --laps 2` (the fixture's two laps). The README's
+# table is 3 laps: its divergence times, tilts and rotor speeds are these; its lap-2-on
+# RMS is over laps 2 and 3, ours over lap 2 alone. Headroom rel 0.2.
+PINNED_REL = 0.2
+
+
+@pytest.mark.parametrize("case, diverged_at_s, peak_tilt_deg", [
+    ("paper_as_written", 0.022, 179.65),          # measured 0.022 s, 179.65 deg
+    ("paper_with_motor_limits", 0.191, 179.58),   # measured 0.191 s, 179.58 deg
+])
+def test_paper_start_ten_metres_off_its_reference_flips(results, case, diverged_at_s,
+                                                         peak_tilt_deg):
+    # GIVEN the paper's start: hovering at the origin, its reference at (0, 10, 0)
+    r = results[case]
+    # THEN the LQR asks for a huge roll and the vehicle turns over (tilt near 180 deg)
+    # within 22 ms with ideal actuators, 191 ms through the motor limits and lag
+    assert r["diverged"]
+    assert r["diverged_at_s"] == pytest.approx(diverged_at_s, rel=PINNED_REL)
+    assert r["peak_tilt_deg"] == pytest.approx(peak_tilt_deg, rel=PINNED_REL)
 
 
 def test_paper_controller_on_trajectory_lags_as_its_gain_ratio_predicts(results):
@@ -51,14 +64,27 @@ def test_paper_controller_on_trajectory_lags_as_its_gain_ratio_predicts(results)
 
 
 def test_quadpilot_steady_tracking_is_far_below_the_papers(results):
+    # GIVEN quadpilot's controller (feedforward, takeoff, smooth entry, limits, lag, 250 Hz)
     q, c = results["quadpilot"], results["paper_on_trajectory"]
+    # THEN it tracks lap 2 to the measured 1.46e-5 / 8.85e-6 / 3.57e-6 m RMS
+    # (xyz 1.74e-5 m, 7600x below the paper's controller on its own circle)
     assert not q["diverged"]
-    for axis in "xyz":
-        assert q["rms_steady_m"][axis] < 0.001
-    assert q["rms_steady_m"]["xyz"] < c["rms_steady_m"]["xyz"] / 100
-    # it flew from the ground within the motors' limits
-    assert 0.0 <= q["rotor_speed_rad_s"]["min"]
-    assert q["rotor_speed_rad_s"]["max"] <= load_vehicle().rotor_speed_max_rad_s
+    measured = {"x": 1.46e-5, "y": 8.85e-6, "z": 3.57e-6, "xyz": 1.74e-5}
+    for axis, rms in measured.items():
+        assert q["rms_steady_m"][axis] == pytest.approx(rms, rel=PINNED_REL), axis
+    ratio = c["rms_steady_m"]["xyz"] / q["rms_steady_m"]["xyz"]
+    assert ratio == pytest.approx(7600, rel=PINNED_REL)
+    # AND it never saturates the mixer (measured 0 cycles)
+    assert q["saturated_fraction"] == 0.0
+    # AND the rotors span the measured 0 .. 651.2 rad/s: 0 is the rotors at rest on the
+    # ground before takeoff, 651 the takeoff's climb at t = 0.94 s (hover is 620.3 rad/s)
+    assert q["rotor_speed_rad_s"]["min"] == 0.0
+    assert q["rotor_speed_rad_s"]["max"] == pytest.approx(651.2, rel=PINNED_REL)
+    # AND its peak tilt is the README's 7.0 deg (measured 7.03 at t = 58 s, the circle's
+    # ramp-down: braking adds to the turn's own atan(w^2 R / g) = 5.75 deg)
+    circle_tilt = math.degrees(math.atan((2 * math.pi / 20.0) ** 2 * 10.0 / 9.8))
+    assert q["peak_tilt_deg"] == pytest.approx(7.0, rel=PINNED_REL)
+    assert q["peak_tilt_deg"] >= circle_tilt
 
 
 def test_cli_writes_json_of_the_agreed_shape(out_dir, results):
