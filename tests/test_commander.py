@@ -10,6 +10,8 @@ from autopilot.modes import FlightMode, mode_from_custom
 from autopilot.navigator import Navigator, NavigatorSettings
 
 NAN = float("nan")
+FRAME_HZ = 250             # the autopilot's loop rate: one update per simulator frame
+FRAME_S = 1.0 / FRAME_HZ
 
 
 def estimate(t=0.0, z=0.0, vz=0.0, healthy=True):
@@ -111,11 +113,22 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
     assert c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 30.0) == M.MAV_RESULT_ACCEPTED
     assert c.landed_state == M.MAV_LANDED_STATE_LANDING
     t_ground = 30.0 + next(t for t in range(1, 60) if c.nav.flat(30.0 + t).position_m[2] <= 1e-3)
-    for t in (t_ground, t_ground + 0.5, t_ground + 1.1):
+    landed_at = disarmed_at = None
+    for k in range(5 * FRAME_HZ):               # still on the ground, at the loop's 250 Hz
+        t = t_ground + k / FRAME_HZ
         c.update(t, estimate(t, z=0.02))
-    assert c.on_ground and c.armed
-    c.update(t_ground + 3.5, estimate(t_ground + 3.5, z=0.02))
-    assert not c.armed and c.mode is FlightMode.AUTO_LOITER
+        if c.on_ground and landed_at is None:
+            landed_at = t
+            assert c.armed
+        if not c.armed:
+            disarmed_at = t
+            break
+    # landed after LANDED_TIME_S (1 s) of stillness, disarmed COM_DISARM_LAND (PX4's
+    # default 2 s) later, each to one frame
+    assert landed_at is not None and disarmed_at is not None, (landed_at, disarmed_at)
+    assert landed_at - t_ground == pytest.approx(1.0, abs=FRAME_S)
+    assert disarmed_at - landed_at == pytest.approx(2.0, abs=FRAME_S)
+    assert c.mode is FlightMode.AUTO_LOITER
     assert math.isclose(c.nav.home_m[2], 0.0)
 
 

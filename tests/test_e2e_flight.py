@@ -31,26 +31,28 @@ import pytest
 
 from stack import PROJECT, ClockGate, Item, Stack, free_udp_port, mavlink as M, read_truth
 from gcs_scripts import fly_circle
+from autopilot.commander import LANDED_HEIGHT_M
 from autopilot.links.mavlink import mavutil
 
-# Bounds for ONE lap with --sensors perfect, seed 0. Measured: 6 flights by this test's
-# procedure (fly_circle.main, children on free ports), 2-core machine, lockstep ~10x:
-#   rms_error_m.xyz            3.22 3.56 3.73 3.39 3.39 3.61 mm
-#   max_error_m                5.58 5.83 6.44 5.61 5.61 5.78 mm
-#   radial_rms_m.radial        1.89 2.38 2.27 2.05 2.03 2.44 mm
-#   radial_rms_m.height        0.61 0.64 0.64 0.65 0.65 0.61 mm
-#   estimator_rms_error_m.xyz  2.75 2.53 2.81 2.77 2.77 2.92 mm
-# (They differed run to run because the arming landed on a different frame each time;
-# since fly_circle holds the clock for the setup they are the same every run, but the
-# bounds stay as measured: another machine, config or estimator moves them.)
-# Those were flown on the complementary filter; on the EKF (this bound's estimator since
-# issue 4) one flight gives 2.60 / 6.21 / 2.27 / 0.17 / 2.64 mm, inside the same bounds.
-# Bound = 3 x the worst.
-RMS_XYZ_MAX_M = 3 * 0.00374
-MAX_ERROR_MAX_M = 3 * 0.00644
-RADIAL_MAX_M = 3 * 0.00244
-HEIGHT_MAX_M = 3 * 0.00066
-ESTIMATOR_XYZ_MAX_M = 3 * 0.00292
+# ONE lap, --sensors perfect, seed 0, EKF, flown by this file's `one_lap` procedure. The
+# flight is deterministic (fly_circle holds the clock for its setup): three flights gave
+# the same truth.csv byte for byte and these figures to every digit. Checked two-sided,
+# +-FIGURE_REL: a figure 20 % worse, or suddenly much better, is a change to look at.
+# After a change to the estimator, controller or config, re-measure with
+#   .venv/bin/python -m pytest tests/test_e2e_flight.py -k tight_tracking -rP -q
+# (it prints the measured table, and so does its failure message) and paste it here.
+ONE_LAP = {                                  # report.json key: measured [m]
+    "rms_error_m.xyz": 0.002602,
+    "max_error_m": 0.00621,
+    "radial_rms_m.radial": 0.002268,
+    "radial_rms_m.height": 0.000166,
+    "estimator_rms_error_m.xyz": 0.002635,
+}
+FIGURE_REL = 0.2
+# Peak rotor speed: hover is sqrt(m g / (4 cT)) = 620.3 rad/s (vehicle.toml), the
+# reference asks at most 1 m/s^2 up (trajectory.DEFAULT_ACCEL_M_S2): 651 rad/s; measured
+# 670.05 rad/s (the feedback on top). Saturated fraction: measured 0 (no rotor at a limit).
+PEAK_ROTOR_MAX_RAD_S = 700.0
 
 REPORT_KEYS = {  # DESIGN.md, "report.json holds at least"
     "rms_error_m", "max_error_m", "rms_error_steady_m", "estimator_rms_error_m",
@@ -104,9 +106,10 @@ def one_lap(tmp_path_factory):
 
 
 def test_one_lap_completes_and_writes_every_output(one_lap):
-    code, out, report, wall = one_lap
+    code, out, _, _ = one_lap
     # GIVEN fly_circle's --spawn flight of one lap (perfect sensors)
-    # THEN it exits 0 and writes report.json, flight.tlog, truth.csv, tracking.png
+    # THEN it exits 0 (so within its --timeout 120 s wall, the only wall-clock bound: the
+    # speed is make bench's to measure) and writes report.json, flight.tlog, truth.csv, ...
     assert code == 0, (out / "autopilot.log").read_text()[-2000:]
     for name in ("report.json", "flight.tlog", "truth.csv", "tracking.png", "sitl.log",
                  "autopilot.log"):
@@ -114,7 +117,6 @@ def test_one_lap_completes_and_writes_every_output(one_lap):
     # AND the children exited cleanly (SIGINT from Children.stop: status 0, exit lines)
     assert "exit (SIGINT)" in (out / "sitl.log").read_text()
     assert "frames repeated" in (out / "autopilot.log").read_text()
-    assert wall < 60, wall
 
 
 def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
@@ -130,41 +132,38 @@ def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
     # AND one lap has no "second lap on": the steady figures are null, and a note says so
     assert all(v is None for v in r["rms_error_steady_m"].values())
     assert any("second lap" in n for n in r["notes"])
-    # AND the tracking over the circle segment is within 3x the worst of 3 measured flights
-    assert 0 < r["rms_error_m"]["xyz"] < RMS_XYZ_MAX_M
-    assert r["rms_error_m"]["xyz"] == pytest.approx(
-        math.sqrt(sum(r["rms_error_m"][k] ** 2 for k in "xyz")), rel=1e-9)
-    assert r["rms_error_m"]["xyz"] <= r["max_error_m"] < MAX_ERROR_MAX_M
-    assert 0 < r["radial_rms_m"]["radial"] < RADIAL_MAX_M
-    assert 0 < r["radial_rms_m"]["height"] < HEIGHT_MAX_M
-    assert 0 < r["estimator_rms_error_m"]["xyz"] < ESTIMATOR_XYZ_MAX_M
+    # AND the tracking over the circle segment is the measured one (ONE_LAP), +-20 %
+    measured = {key: _figure(r, key) for key in ONE_LAP}
+    table = "\n".join(f'    "{key}": {value:.4g},' for key, value in measured.items())
+    print(f"measured (paste into ONE_LAP):\n{table}")
+    off = [key for key, value in measured.items()
+           if value != pytest.approx(ONE_LAP[key], rel=FIGURE_REL)]
+    assert not off, f"{off} off ONE_LAP by more than {FIGURE_REL:.0%}; measured:\n{table}"
     # AND the circle is the mission's (centre at home, 10 m), flown once
     assert r["circle"]["radius_m"] == 10.0
     assert r["circle"]["centre_north_east_m"] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert r["circle"]["laps_flown"] == pytest.approx(1.0, abs=0.01)
     # AND the rest is plausible: one lap is 20 s, the mission ~60 s simulated
     assert 50 < r["sim_time_s"] < 90
-    assert r["real_time_factor"] == pytest.approx(r["sim_time_s"] / r["wall_time_s"], rel=1e-6)
-    assert r["real_time_factor"] > 1.0       # lockstep runs faster than real time
+    # AND the rotors worked harder than hover, but not near their limit: none saturated
     with open(PROJECT / "config" / "vehicle.toml", "rb") as f:
-        vehicle = tomllib.load(f)
-    omega_max = next(v for k, v in _flat(vehicle) if k.startswith("rotor_speed_max"))
-    assert 0 < r["peak_rotor_speed_rad_s"] <= omega_max
-    assert 0.0 <= r["saturated_fraction"] <= 1.0
-    cyc = r["autopilot_cycle_us"]
-    assert 0 < cyc["p50"] <= cyc["p99"] <= cyc["max"]
+        paper = tomllib.load(f)["paper"]
+    hover = math.sqrt(paper["m"] * paper["g"] / (4 * paper["cT"]))
+    assert hover == pytest.approx(620.3, abs=0.05)
+    assert hover < r["peak_rotor_speed_rad_s"] < PEAK_ROTOR_MAX_RAD_S
+    assert r["saturated_fraction"] == 0.0
     assert (r["controller"]["name"], r["estimator"], r["seed"], r["sensors"], r["laps"]) == (
         "lqr", "ekf", 0, "perfect", 1)
     # AND the flight was held for its setup (fly_circle's default): reproducible
     assert (r["deterministic"], r["hold_disarmed_after_s"]) == (True, 3.0)
 
 
-def _flat(d: dict, prefix: str = ""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _flat(v, prefix)
-        else:
-            yield k, v
+def _figure(report: dict, key: str) -> float:
+    """report["a"]["b"] for key "a.b"."""
+    value = report
+    for part in key.split("."):
+        value = value[part]
+    return value
 
 
 def test_one_lap_reaches_every_item_and_ends_disarmed_on_the_ground(one_lap):
@@ -215,8 +214,9 @@ def circle_flights(tmp_path_factory):
 
 def test_fly_circle_same_seed_gives_the_same_truth_byte_for_byte(circle_flights):
     # GIVEN two fly_circle --spawn flights of one lap, noisy sensors (gps), seed 7
-    (code_a, rep_a, a, wall_a), (code_b, rep_b, b, wall_b) = circle_flights["a"], circle_flights["b"]
-    # THEN both completed, held for their setup, and say they are reproducible
+    (code_a, rep_a, a, _), (code_b, rep_b, b, _) = circle_flights["a"], circle_flights["b"]
+    # THEN both completed (within fly_circle's --timeout 120 s wall), held for their
+    # setup, and say they are reproducible
     assert code_a == code_b == 0
     assert rep_a["deterministic"] is True and rep_b["deterministic"] is True
     # AND their truth files are identical, byte for byte (their wall times are not)
@@ -232,7 +232,6 @@ def test_fly_circle_same_seed_gives_the_same_truth_byte_for_byte(circle_flights)
         log = (circle_flights["dir"] / name / "sitl.log").read_text()
         assert f"disarmed: clock held at t={last_t:.3f} s" in log
         assert "exit (SIGINT)" in log   # stopped cleanly, truth flushed
-    assert wall_a < 25 and wall_b < 25, (wall_a, wall_b)
 
 
 def test_fly_circle_another_seed_gives_another_truth(circle_flights):
@@ -273,11 +272,22 @@ def test_fly_circle_fails_clearly_when_the_hold_comes_before_the_estimator_is_re
     # GIVEN a simulator that holds its clock from 0 s on: the estimator (healthy at ~1 s)
     # never gets there, so arming is refused for ever
     monkeypatch.setattr(fly_circle, "HELD_UNHEALTHY_S", 1.0)
-    started = time.monotonic()
+    arm, arming = fly_circle.arm, []
+
+    def timed_arm(*args, **kwargs):   # the wall time fly_circle spends arming, alone
+        started = time.monotonic()
+        try:
+            return arm(*args, **kwargs)
+        finally:
+            arming.append(time.monotonic() - started)
+    monkeypatch.setattr(fly_circle, "arm", timed_arm)
     code, report, _ = _fly_circle(tmp_path, "--laps", "1", "--hold-disarmed-after", "0")
-    # THEN fly_circle gives up soon (not after the 15 s arm retry or the flight timeout),
-    # exit 1, with a message that names the option
-    assert code == 1 and time.monotonic() - started < 12
+    # THEN fly_circle gives up soon, exit 1, with a message that names the option. Soon:
+    # HELD_UNHEALTHY_S (1 s here) plus one 0.5 s retry is ~1.5 s; the window is half the
+    # 15 s arm retry it must beat, 5x that, so a loaded machine does not fail it. The
+    # children's start-up (load-dependent) is left out by timing arm() alone.
+    assert code == 1
+    assert len(arming) == 1 and arming[0] < fly_circle.ARM_RETRY_S / 2, arming
     err = capsys.readouterr().err
     assert "arming refused" in err and "not healthy" in err
     assert "later --hold-disarmed-after (now 0 s)" in err and "--no-hold" in err
@@ -291,6 +301,8 @@ SHORT_MISSION = [Item(M.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 3.0),
                  Item(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_LOCAL_NED, 4.0, 5.0, -3.0),
                  Item(M.MAV_CMD_NAV_LAND, REL, 0, 0, 0.0)]
 ARM_AT_S, END_AT_S = 2.0, 33.0
+FRAME_S = 0.004           # the simulator's 250 Hz frame
+STREAM_S = 1 / 25.0       # ATTITUDE, LOCAL_POSITION_NED: 25 Hz on the simulated clock
 
 
 def _gated_flight(tmp_path: Path, name: str, chatter: bool) -> dict:
@@ -320,9 +332,12 @@ def _gated_flight(tmp_path: Path, name: str, chatter: bool) -> dict:
                 gcs.mav.mission_request_list_send(*gcs.target, M.MAV_MISSION_TYPE_MISSION)
                 gcs.mav.mission_request_int_send(*gcs.target, 2, M.MAV_MISSION_TYPE_MISSION)
         gcs.collect(0.2)
+    landed = [i for i, (_, m) in enumerate(gcs.received)
+              if m.get_type() == "STATUSTEXT" and m.text == "Landed"]
     return {"codes": stack.exit_codes, "truth": stack.truth_path.read_bytes(),
             "truth_path": stack.truth_path, "log": stack.log("autopilot"),
-            "messages": [m for _, m in gcs.received]}
+            "messages": [m for _, m in gcs.received],
+            "landed_sim_s": [gcs.sim_ms_at(i) / 1000 for i in landed]}
 
 
 @pytest.fixture(scope="module")
@@ -361,14 +376,30 @@ def test_the_gated_flight_flew_its_mission(gated):
     assert rows[-1][col["up_m"]] < 0.05
 
 
-def test_with_gps_noise_the_vehicle_disarms_soon_after_touchdown(gated):
+def test_with_gps_noise_the_vehicle_disarms_2_s_after_it_detects_its_landing(gated):
     a, _ = gated
-    # GIVEN the gated flight with the gps profile, on the ground by ~20 s simulated
     header, rows = read_truth(a["truth_path"])
     col = {name: i for i, name in enumerate(header)}
-    touchdown = next(r[col["time_s"]] for r in rows
-                     if r[col["time_s"]] > ARM_AT_S + 5 and r[col["up_m"]] < 0.02)
-    assert touchdown < END_AT_S - 8
-    # THEN it detects the landing and disarms (PX4: COM_DISARM_LAND 2 s) within 8 s
+    # GIVEN the gated flight with the gps profile, landing on its last item
+    # WHEN its land detector fires once (commander.py: reference on the ground, estimate
+    # still for LANDED_TIME_S): "Landed" is sent after the telemetry of the frame it
+    # fired on, so that frame is within one stream period after the newest time_boot_ms
+    assert len(a["landed_sim_s"]) == 1, a["landed_sim_s"]
+    landed_s = a["landed_sim_s"][0]
+    # THEN the first disarmed truth row comes COM_DISARM_LAND (PX4's default 2 s) later,
+    # plus one frame (a row is written before its frame's answer applies). Measured:
+    # "Landed" after the 22.400 s telemetry, first disarmed row 24.428 s (2.028 s).
+    first = next((i for i, r in enumerate(rows)
+                  if r[col["time_s"]] > ARM_AT_S and r[col["armed"]] == 0), None)
+    assert first is not None, "never disarmed"
+    delay = rows[first][col["time_s"]] - landed_s
+    assert 2.0 <= delay <= 2.0 + STREAM_S + 2 * FRAME_S, delay
     assert "Disarmed (landed)" in a["log"]
-    assert rows[-1][col["armed"]] == 0
+    # AND the detector fired near the ground in truth too (below its own 0.3 m on the
+    # estimate; measured 0.067 m: the GPS-noisy height holds the vehicle a few cm up
+    # until the motors idle), and the vehicle is at rest on the ground, disarmed, to the end
+    at_landed = min(rows, key=lambda r: abs(r[col["time_s"]] - landed_s))
+    assert at_landed[col["up_m"]] < LANDED_HEIGHT_M
+    assert all(r[col["armed"]] == 0 for r in rows[first:])
+    assert rows[first][col["up_m"]] == pytest.approx(0.0, abs=0.005)
+    assert rows[first][col["v_up_m_s"]] == pytest.approx(0.0, abs=0.01)

@@ -14,6 +14,14 @@ from tests.stack import free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 CIRCLE = fly_fleet.fly_circle.DEFAULT_MISSION
+# Circle RMS error (rms_error_m.xyz, radial_rms_m.radial) [m] of each vehicle, measured in
+# this file's fleet flight (perfect sensors, vehicle i seed i, EKF). Deterministic: two
+# flights gave the same truth.csv per vehicle and these figures to every digit; vehicle 0
+# is test_e2e_flight.py's one lap to the byte. Checked +-FIGURE_REL (two-sided); the
+# failure message prints the measured figures. Re-measure with
+#   .venv/bin/python -m pytest tests/test_gcs_fleet.py -k side_by_side -x -q
+FLEET_RMS_M = [(0.002602, 0.002268), (0.003242, 0.002555)]
+FIGURE_REL = 0.2
 
 
 def test_move_mission_keeps_every_offset_from_home_about_the_new_start():
@@ -90,8 +98,9 @@ def test_two_vehicles_fly_side_by_side_from_one_script(tmp_path):
     assert code == 0
     reports = [json.loads((tmp_path / f"vehicle_{i}" / "report.json").read_text())
                for i in range(2)]
-    for r in reports:
-        assert r["rms_error_m"]["xyz"] < 0.01 and r["radial_rms_m"]["radial"] < 0.01
+    measured = [(r["rms_error_m"]["xyz"], r["radial_rms_m"]["radial"]) for r in reports]
+    assert measured == [pytest.approx(v, rel=FIGURE_REL) for v in FLEET_RMS_M], \
+        f"measured FLEET_RMS_M = {[tuple(round(x, 6) for x in v) for v in measured]}"
     # AND they stood 25 m apart, East-West (the simulator's instance spacing)
     starts = []
     for i in range(2):
