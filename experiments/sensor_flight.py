@@ -109,7 +109,9 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
         saturated = False
         if armed:
             if start is None:
-                start = np.asarray(e.position_m)
+                # The reference starts where the controller believes the vehicle is: a
+                # step there would tip it over on the ground (the LQR has no tilt limit).
+                start = truth_p if control_on_truth else np.asarray(e.position_m)
             flat = traj.flat(t - ground_s)
             flat = replace(flat, position_m=flat.position_m + start)
             sp = setpoint_from_flat(flat, vehicle, time_s=t,

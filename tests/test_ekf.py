@@ -6,7 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pymap3d
 import pytest
-from scipy.stats import chi2
+from scipy.stats import binom, chi2
+
+from experiments import ekf_consistency as consistency
 
 import still_samples
 from autopilot.estimation.ekf import N_STATES, Ekf, load_ekf_config
@@ -23,15 +25,7 @@ def at_rest(est, seconds, *args, **kw):
                                  **kw)
 
 
-def attitude_error(q_est, q_true):
-    """Body rotation vector theta with q_true = q_est (x) exp(theta) [rad]."""
-    w0, x0, y0, z0 = q_est
-    a, b, c, d = w0, -x0, -y0, -z0
-    e, f, g, h = q_true
-    w = a * e - b * f - c * g - d * h
-    v = np.array((a * f + b * e + c * h - d * g, a * g - b * h + c * e + d * f,
-                  a * h + b * g - c * f + d * e))
-    return 2.0 * v * math.copysign(1.0, w)
+attitude_error = consistency.attitude_error
 
 
 # ------------------------------------------------------------------ hand-made samples
@@ -170,10 +164,7 @@ def test_a_backlog_of_measurements_is_fused_one_group_per_cycle():
 
 
 # ------------------------------------------------------------------ the simulator's sensors
-def _true_local_position(sim, est):
-    home = sim.suite.config.home
-    offset = pymap3d.geodetic2enu(home.lat_deg, home.lon_deg, home.alt_m, *est.origin)
-    return np.asarray(sim.x[0:3]) + np.asarray(offset)
+_true_local_position = consistency.true_local_position
 
 
 def test_biases_converge_while_resting_on_the_ground():
@@ -195,53 +186,63 @@ def test_biases_converge_while_resting_on_the_ground():
     assert np.all(np.abs(np.asarray(n.accel_bias_m_s2[:2]) - accel_bias[:2]) < 3 * sigma[12:14])
 
 
-MONTE_CARLO_RUNS = 6
-MONTE_CARLO_S = 25.0        # 5 s on the ground, takeoff, the line to the circle
+# 12 runs: with 8 the epoch test could not see the over-confidence of the filter before
+# issue 9 (its 15-state NEES left the band at 7 of 46 epochs with 12 runs).
+MONTE_CARLO_RUNS = 12
+NEES_BLOCKS = consistency.NEES_BLOCKS
 
 
 @pytest.fixture(scope="module")
 def monte_carlo():
-    """NEES samples (every 0.5 s from 2 s) and the fusion statistics of each run; the
-    LQR flies on the true state so that every seed flies the same path."""
-    runs = []
-    for seed in range(MONTE_CARLO_RUNS):
-        nees = []
-
-        def observer(t, sim, est):
-            if round(t * 250) % 125 or t < 2.0 or not est.initialised:
-                return
-            n = est.nominal()
-            accel_bias, gyro_bias = true_imu_bias_flu(sim)
-            e = np.concatenate((
-                _true_local_position(sim, est) - n.position_m,
-                np.asarray(sim.x[3:6]) - n.velocity_m_s,
-                attitude_error(n.quaternion, sim.x[6:10]),
-                gyro_bias - n.gyro_bias_rad_s, accel_bias - n.accel_bias_m_s2))
-            nees.append(float(e @ np.linalg.solve(est.P[:15, :15], e)))
-
-        _, est, _ = fly_with_sensors("gps", seed, duration_s=MONTE_CARLO_S,
-                                     control_on_truth=True, observer=observer)
-        runs.append((np.array(nees), est.stats))
-    return runs
+    """experiments.ekf_consistency's runs: {"nees": {block: [run, epoch]}, "stats": [...]}."""
+    return consistency.monte_carlo(MONTE_CARLO_RUNS)
 
 
-def test_average_nees_is_inside_its_chi_square_bounds(monte_carlo):
-    # 15 states (position, velocity, attitude, both IMU biases); the time average of
-    # the run-averaged NEES against the 99 % interval of one run-average.
-    nees = np.array([r[0] for r in monte_carlo]).mean(axis=0)
-    n = len(monte_carlo)
-    lo, hi = chi2.ppf([0.005, 0.995], 15 * n) / n
-    assert lo < nees.mean() < hi, (nees.mean(), lo, hi)
+@pytest.mark.parametrize("block", NEES_BLOCKS)
+def test_nees_of_each_epoch_is_inside_its_band_but_for_chance_misses(monte_carlo, block):
+    # Each epoch's run-average against the 99 % band of one epoch's run-average
+    # (chi2(dof N) / N); a consistent filter misses 1 % of epochs (experiments/ekf_consistency.py).
+    nees = monte_carlo["nees"][block]
+    dof = NEES_BLOCKS[block].stop - NEES_BLOCKS[block].start
+    misses = consistency.epoch_misses(nees, dof)
+    assert misses <= consistency.allowed_misses(nees.shape[1]), (
+        misses, consistency.epoch_band(dof, nees.shape[0]), nees.mean(axis=0).round(1))
 
 
-@pytest.mark.parametrize("group", ["gps_hpos", "gps_vpos", "gps_vel", "baro", "mag"])
-def test_average_nis_is_inside_its_chi_square_bounds(monte_carlo, group):
-    # Every accepted fusion of the group in every run: the summed NIS is chi-square
-    # with their total degrees of freedom (99 % interval).
-    total = sum(r[1][group].nis_sum for r in monte_carlo)
-    dof = sum(r[1][group].nis_dof for r in monte_carlo)
-    lo, hi = chi2.ppf([0.005, 0.995], dof)
-    assert dof > 100 and lo < total < hi, (total / dof, lo / dof, hi / dof)
+@pytest.mark.parametrize("block", NEES_BLOCKS)
+def test_nees_averaged_over_runs_and_epochs_is_inside_its_band(monte_carlo, block):
+    # The grand mean of N K correlated values against the band of n_eff = N K / tau
+    # independent ones (tau: the NEES series' integrated autocorrelation time).
+    nees = monte_carlo["nees"][block]
+    dof = NEES_BLOCKS[block].stop - NEES_BLOCKS[block].start
+    lo, hi, n_eff = consistency.mean_band(nees, dof)
+    assert lo < nees.mean() < hi, (nees.mean(), lo, hi, n_eff)
+
+
+#: (gate [sigma], rows) of each fused group, as the EKF gates them
+NIS_GROUPS = {"gps_hpos": (CFG.gps_gate_sigma, 2), "gps_vpos": (CFG.gps_gate_sigma, 1),
+              "gps_vel": (CFG.gps_gate_sigma, 3), "baro": (CFG.baro_gate_sigma, 1),
+              "mag": (CFG.mag_gate_sigma, 1)}
+
+
+@pytest.mark.parametrize("group", NIS_GROUPS)
+def test_average_nis_is_inside_its_band(monte_carlo, group):
+    # Every accepted fusion of the group in every run. A consistent filter's innovations
+    # are white, so the summed NIS of n fusions is a sum of n independent values: for a
+    # scalar group, each chi2(1) truncated by its gate (the 3-sigma heading gate makes the
+    # mean 0.973, not 1); for the multi-row GPS groups chi2(rows), whose 5-sigma gate
+    # cuts off 6e-7 of it per row (left out). 99 % band, normal approximation.
+    mean, lo, hi, n = consistency.nis_band(monte_carlo["stats"], group, *NIS_GROUPS[group])
+    assert n > 100 and lo < mean < hi, (mean, lo, hi)
+
+
+def test_the_heading_gate_refuses_what_chance_explains(monte_carlo):
+    # A 3-sigma gate refuses 0.27 % of a consistent filter's headings; with no outliers
+    # in the simulated field, the count stays below the binomial 99.9 % quantile.
+    gate = CFG.mag_gate_sigma
+    rejected = sum(s["mag"].rejected for s in monte_carlo["stats"])
+    tried = rejected + sum(s["mag"].accepted for s in monte_carlo["stats"])
+    assert rejected <= binom.ppf(0.999, tried, 1.0 - chi2.cdf(gate * gate, 1)), (rejected, tried)
 
 
 def _glitch(start_s, length_s, north_m=20.0):
@@ -254,7 +255,8 @@ def _glitch(start_s, length_s, north_m=20.0):
     return fix_filter
 
 
-def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound():
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound(seed):
     # GIVEN the gps profile hovering then flying, WHEN every fix jumps 20 m north for 1 s
     worst = []
 
@@ -263,7 +265,7 @@ def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound
             err = est.nominal().position_m[1] - _true_local_position(sim, est)[1]
             worst.append(abs(err) / math.sqrt(est.P[1, 1]))
 
-    _, est, _ = fly_with_sensors("gps", seed=1, duration_s=25.0, control_on_truth=True,
+    _, est, _ = fly_with_sensors("gps", seed=seed, duration_s=25.0, control_on_truth=True,
                                  observer=observer, gps_filter=_glitch(15.0, 1.0))
     # THEN exactly the 10 glitched fixes are refused, nothing is reset, and the north
     # error stays inside 3 sigma throughout
@@ -273,10 +275,11 @@ def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound
     assert est.estimate().healthy
 
 
-def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout():
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(seed):
     # GIVEN a jump that does not end, THEN after gps_reset_timeout_s of refusals the
     # filter resets to the GPS once, and is healthy again on the new position.
-    _, est, _ = fly_with_sensors("gps", seed=1, duration_s=25.0, control_on_truth=True,
+    _, est, _ = fly_with_sensors("gps", seed=seed, duration_s=25.0, control_on_truth=True,
                                  gps_filter=_glitch(12.0, 1e9))
     assert est.gps_resets == 1
     # refused from the first jumped fix to the one 5 s later (10 Hz): 51, then taken

@@ -243,6 +243,12 @@ class Ekf:
         # of which the bias state holds the wandering part: they are anti-correlated.
         for i, v in zip(range(3), (sh2, sh2, sv2)):
             self.P[i, 15 + i] = self.P[15 + i, i] = -share * v
+        # The baro bias was taken against the same fix's altitude: its error is the fix's
+        # error less the baro's noise, so it moves against the height's error and with
+        # the GPS bias (independent priors let the first baro samples make the height
+        # look known while only height + baro bias is).
+        self.P[2, BBARO_] = self.P[BBARO_, 2] = -sv2
+        self.P[17, BBARO_] = self.P[BBARO_, 17] = share * sv2
         self._correlate_attitude_with_accel_bias((fx, fy, fz), sigma_yaw)
         self._queue.clear()
         self._history.clear()
