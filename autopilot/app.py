@@ -112,6 +112,7 @@ class Autopilot:
         self._battery = None             # the last battery measurement (BATTERY_STATUS)
         self._estimate = None
         self._reference = None
+        self._thrust_share = None        # last collective thrust / hover (landed detection)
         self._announced_state = None
         self.commander.say(mavlink.MAV_SEVERITY_INFO,
                            f"quadpilot: estimator {self.estimator.name}, LQR at "
@@ -214,7 +215,7 @@ class Autopilot:
         # Offboard setpoints are a link: their loss is timed on the wall clock.
         cmd.setpoints_streaming = \
             time.monotonic() - self._setpoint_wall_s <= cmd.settings.offboard_loss_s
-        cmd.update(t, estimate)
+        cmd.update(t, estimate, self._thrust_share)
         command = self._control(t, estimate)
         self.sim.send_actuators(frame.time_usec, command, self.commander.armed)
         self.last_command = command
@@ -236,6 +237,7 @@ class Autopilot:
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
         mixed = self.mixer.mix(self.controller.update(estimate.state_vector(), sp))
+        self._thrust_share = float(mixed.wrench_achieved[0]) / self.vehicle.hover_thrust_n
         if mixed.saturated:
             self.saturated_cycles += 1
         k = 1.0 / self._omega_max

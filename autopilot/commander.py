@@ -28,8 +28,13 @@ FORCE_DISARM_MAGIC = 21196   # param2 of ARM_DISARM that overrides the checks (M
 # velocity noise is ~0.1 m/s per axis), the vehicle is within LANDED_HEIGHT_M of home,
 # sinks slower than LANDED_VZ_M_S and drifts slower than LANDED_VXY_M_S, for
 # LANDED_TIME_S (PX4's land detector has the same shape: LNDMC_Z_VEL_MAX, _XY_VEL_MAX).
+# Or, as PX4's land detector sees it without trusting the height (a GPS-grade estimate
+# can be 0.5 m off after a flight: the vehicle then sat on the ground, the controller
+# pushing down at idle, for 150 s), the collective thrust has stayed below
+# LANDED_THRUST_SHARE of hover (LNDMC_LOW_T_THR): no vehicle in the air holds still so.
 LANDED_FILTER_S = 0.5
 LANDED_HEIGHT_M = 0.3
+LANDED_THRUST_SHARE = 0.3
 LANDED_VZ_M_S = 0.2
 LANDED_VXY_M_S = 1.0
 LANDED_TIME_S = 1.0
@@ -255,8 +260,12 @@ class Commander:
         return not self.armed and est is not None and est.healthy and self.on_ground
 
     # -- every cycle -------------------------------------------------------------------
-    def update(self, t_s: float, estimate: StateEstimate) -> None:
-        """Landed detection, auto-disarm, offboard loss, end of takeoff and mission."""
+    def update(self, t_s: float, estimate: StateEstimate,
+               thrust_share: float | None = None) -> None:
+        """Landed detection, auto-disarm, offboard loss, end of takeoff and mission.
+
+        thrust_share: the collective thrust last commanded over hover thrust (None:
+        unknown; then only the height tells a landing)."""
         self._estimate = estimate
         if not estimate.healthy:
             return
@@ -277,9 +286,13 @@ class Commander:
             self.home_set = True
         height = estimate.position_m[2] - float(self.nav.home_m[2])
         vx, vy, vz = estimate.velocity_m_s
-        height_lp, vz_lp, vxy_lp = self._low_pass(t_s, (height, vz, math.hypot(vx, vy)))
+        height_lp, vz_lp, vxy_lp, thrust_lp = self._low_pass(
+            t_s, (height, vz, math.hypot(vx, vy), 1.0 if thrust_share is None else thrust_share))
         if self.on_ground:
-            if self.armed and height > AIRBORNE_HEIGHT_M:
+            # Airborne takes thrust too: a height estimate that improved during a flight
+            # can put the ground 0.8 m above home, and the vehicle sitting there with the
+            # controller pushing down is not flying (it toggled Landed 23 times so).
+            if self.armed and height > AIRBORNE_HEIGHT_M and thrust_lp >= LANDED_THRUST_SHARE:
                 self.on_ground = False
                 self._still_since = None
                 self._armed_at = None
@@ -293,8 +306,8 @@ class Commander:
             return
         ref = self.nav.flat(t_s)
         ref_on_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3
-        if (ref_on_ground and height_lp < LANDED_HEIGHT_M and abs(vz_lp) < LANDED_VZ_M_S
-                and vxy_lp < LANDED_VXY_M_S):
+        down = height_lp < LANDED_HEIGHT_M or thrust_lp < LANDED_THRUST_SHARE
+        if ref_on_ground and down and abs(vz_lp) < LANDED_VZ_M_S and vxy_lp < LANDED_VXY_M_S:
             if self._still_since is None:
                 self._still_since = t_s
             elif t_s - self._still_since >= LANDED_TIME_S:

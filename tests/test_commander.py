@@ -132,6 +132,43 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
     assert math.isclose(c.nav.home_m[2], 0.0)
 
 
+def _landing_commander():
+    """Armed, taken off to 2.5 m, told to land: (commander, time its reference is down)."""
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 7, 0.0)
+    c.update(20.0, estimate(20.0, z=2.5))
+    c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 20.0)
+    return c, 20.0 + next(t for t in range(1, 60) if c.nav.flat(20.0 + t).position_m[2] <= 1e-3)
+
+
+@pytest.mark.parametrize("thrust_share, lands", [(0.05, True), (0.29, True), (0.5, False),
+                                                  (1.0, False), (None, False)])
+def test_a_landing_whose_height_estimate_is_off_is_told_by_low_thrust(thrust_share, lands):
+    # GIVEN a landing whose estimate still says 0.8 m above home when the vehicle is on
+    # the ground and still (a GPS-grade height error: measured in a gps-profile flight,
+    # where the vehicle then sat pushing down at idle for 150 s before it was detected)
+    c, t_ground = _landing_commander()
+    landed_at = None
+    for k in range(4 * FRAME_HZ):
+        t = t_ground + k / FRAME_HZ
+        c.update(t, estimate(t, z=0.8), thrust_share)
+        if c.on_ground and landed_at is None:
+            landed_at = t
+    # THEN with the thrust below 0.3 of hover (PX4's LNDMC_LOW_T_THR) it is landed
+    # LANDED_TIME_S (1 s) after its reference is down (the low-pass takes the first
+    # sample after the gap as it is); hovering thrust (or none known) is not a landing
+    # at that height
+    if lands:
+        assert landed_at is not None and landed_at - t_ground == pytest.approx(1.0, abs=FRAME_S)
+        # AND it stays landed at that height (airborne needs the thrust as well), and
+        # disarms COM_DISARM_LAND later
+        assert c.on_ground and not c.armed
+        assert sum("Landed" in text for _, text in c.status) == 1
+    else:
+        assert landed_at is None and c.landed_state == M.MAV_LANDED_STATE_LANDING
+
+
 def test_landing_is_detected_through_gps_velocity_noise():
     # GIVEN a vehicle that has landed (reference on the ground) but whose estimate carries
     # 0.1 m/s of velocity noise per axis and 5 cm of height noise, as with a plain GPS

@@ -31,7 +31,7 @@ import pytest
 
 from stack import PROJECT, ClockGate, Item, Stack, free_udp_port, mavlink as M, read_truth
 from gcs_scripts import fly_circle
-from autopilot.commander import LANDED_HEIGHT_M
+from autopilot.commander import LANDED_HEIGHT_M, LANDED_TIME_S
 from autopilot.links.mavlink import mavutil
 
 # ONE lap, --sensors perfect, seed 0, EKF, flown by this file's `one_lap` procedure. The
@@ -42,11 +42,11 @@ from autopilot.links.mavlink import mavutil
 #   .venv/bin/python -m pytest tests/test_e2e_flight.py -k tight_tracking -rP -q
 # (it prints the measured table, and so does its failure message) and paste it here.
 ONE_LAP = {                                  # report.json key: measured [m]
-    "rms_error_m.xyz": 0.002602,
-    "max_error_m": 0.00621,
-    "radial_rms_m.radial": 0.002268,
-    "radial_rms_m.height": 0.000166,
-    "estimator_rms_error_m.xyz": 0.002635,
+    "rms_error_m.xyz": 0.00304,          # 2.602 mm before issue 9's EKF retune (gyro
+    "max_error_m": 0.006057,             # noise 1.5x the sensor's: the estimate leans
+    "radial_rms_m.radial": 0.002334,     # on the lagged GPS a little more)
+    "radial_rms_m.height": 0.0001788,
+    "estimator_rms_error_m.xyz": 0.002838,
 }
 FIGURE_REL = 0.2
 # Peak rotor speed: hover is sqrt(m g / (4 cT)) = 620.3 rad/s (vehicle.toml), the
@@ -247,6 +247,27 @@ def test_fly_circle_another_seed_gives_another_truth(circle_flights):
     assert HOLD_FRAME + 1 < first_diff < HOLD_FRAME + 1 + 250   # within 1 s of arming
 
 
+@pytest.mark.parametrize("name", ["a", "other_seed"])
+def test_a_gps_flight_lands_once_and_disarms_soon_after_its_landing(circle_flights, name):
+    # GIVEN one lap with the gps profile (seeds 7 and 8); in seed 8 the estimate's height
+    # improves during the flight by 0.8 m, so the ground ends up 0.8 m above home: the
+    # vehicle sat there pushing down at idle (34-75 % of its cycles saturated, Landed
+    # said 23 times, 80-200 s simulated) until the landed detector also read the thrust.
+    # THEN each says Landed once, few cycles saturate (measured 2.3 % and 7.5 %), and the
+    # flight ends (on the disarm frame) within landed detection (1 s) + COM_DISARM_LAND
+    # (2 s) + 2.5 s for the thrust filter and settling of the true touchdown (measured
+    # 1.9 s and 4.8 s; seed 7's estimate says Landed 7 cm up, then the vehicle drops)
+    _, report, truth, _ = circle_flights[name]
+    log = (circle_flights["dir"] / name / "autopilot.log").read_text()
+    assert log.count("autopilot: Landed") == 1, log[-2000:]
+    assert report["saturated_fraction"] < 0.10
+    rows = [line.split(",") for line in truth.decode().splitlines()[1:]]
+    header = truth.decode().split("\n", 1)[0].split(",")
+    up, t = header.index("up_m"), header.index("time_s")
+    on_ground = next(float(r[t]) for r in reversed(rows) if float(r[up]) > 0.01)
+    assert float(rows[-1][t]) - on_ground < 2.0 + LANDED_TIME_S + 2.5
+
+
 def test_fly_circle_without_hold_does_not_claim_determinism(tmp_path):
     # GIVEN fly_circle's command lines with and without --no-hold
     held = fly_circle.parse_args(["--out", str(tmp_path)])
@@ -370,7 +391,15 @@ def test_the_gated_flight_flew_its_mission(gated):
     assert first_armed[col["time_s"]] == pytest.approx(ARM_AT_S, abs=0.01)
     reached = [m.seq for m in a["messages"] if m.get_type() == "MISSION_ITEM_REACHED"]
     assert reached == [0, 1, 2, 3]
-    assert max(r[col["up_m"]] for r in rows) == pytest.approx(3.0, abs=0.3)
+    # The top is the LOCAL_NED waypoint, 3 m above the autopilot's origin: tight in the
+    # estimate (LOCAL_POSITION_NED, the same frame). The truth is above the true ground,
+    # and the origin is the first GPS fix: off by its vertical error (0.5 m white + 0.8 m
+    # slow in this profile) less what the filter learnt since; seed 7 measured 3.50 m
+    # true (3.20 m before issue 9's EKF retune), so the truth is held to the receiver's
+    # stated 0.94 m vertical sigma.
+    top = max(-m.z for m in a["messages"] if m.get_type() == "LOCAL_POSITION_NED")
+    assert top == pytest.approx(3.0, abs=0.15)
+    assert max(r[col["up_m"]] for r in rows) == pytest.approx(3.0, abs=0.94)
     assert rows[-1][col["east_m"]] == pytest.approx(5.0, abs=1.5)
     assert rows[-1][col["north_m"]] == pytest.approx(4.0, abs=1.5)
     assert rows[-1][col["up_m"]] < 0.05
