@@ -22,7 +22,7 @@ from autopilot.control.flatness import setpoint_from_flat
 from autopilot.config import ConfigError
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
-from autopilot.cycle_stats import CycleHistogram
+from autopilot.cycle_stats import CycleHistogram, CycleLoad
 from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.links.gcs_link import GcsLinks
 from autopilot.links.mavlink import mavlink
@@ -43,6 +43,8 @@ __all__ = ["AutopilotConfig", "Autopilot"]
 HEARTBEAT_PERIOD_S = 1.0        # wall clock
 GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 Hz
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
+FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget in real time
+OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
 
 
 @dataclass
@@ -96,6 +98,10 @@ class Autopilot:
         self.last_command = [0.0, 0.0, 0.0, 0.0]
         self.repeated_frames = 0
         self.stale_frames = 0
+        self.skipped_frames = 0          # new frames estimated but not controlled (backlog)
+        self.load = CycleLoad(FRAME_BUDGET_US)
+        self._behind_said = (0, 0)       # (late cycles, skipped frames) last said
+        self._behind_said_wall = -math.inf
         self.armed_cycles = 0
         self.saturated_cycles = 0
         self._omega_max = cfg.vehicle.rotor_speed_max_rad_s
@@ -170,8 +176,8 @@ class Autopilot:
                                                   self.commander.armed))
                 next_heartbeat = now + HEARTBEAT_PERIOD_S
             frames = self.sim.receive(0.05)
-            for frame in frames:
-                self._on_frame(frame)
+            if frames:
+                self._on_frames(frames)
             if frames:
                 last_frame_wall, silent_reported = time.monotonic(), False
             elif last_frame_wall is not None and not silent_reported \
@@ -187,16 +193,33 @@ class Autopilot:
             self._send_status_texts()
             self.gcs.flush()
 
-    def _on_frame(self, frame: SimFrame) -> None:
-        if frame.time_usec == self.last_frame_usec:
-            self.repeated_frames += 1
-            self.sim.send_actuators(frame.time_usec, self.last_command, self.commander.armed)
-            return
-        if frame.time_usec < self.last_frame_usec:
-            self.stale_frames += 1
-            return
-        self.last_frame_usec = frame.time_usec
-        t = frame.imu.time_s
+    def _on_frames(self, frames: list[SimFrame]) -> None:
+        """Every new frame's samples go to the estimator, in order; the commander, the
+        reference and the controller run once, on the newest, and its command goes out
+        at once. A backlog (real-time mode on a busy computer) is never worked through
+        frame by frame: each command would leave one more frame late, and the lag is
+        what loses control. In lockstep the simulator waits for each answer, so a batch
+        holds one new frame (and perhaps resends of it)."""
+        newest = None
+        for frame in frames:
+            if frame.time_usec == self.last_frame_usec:
+                self.repeated_frames += 1
+                if newest is None:   # the simulator lost our answer: the same again
+                    self.sim.send_actuators(frame.time_usec, self.last_command,
+                                            self.commander.armed)
+                continue
+            if frame.time_usec < self.last_frame_usec:
+                self.stale_frames += 1
+                continue
+            self.last_frame_usec = frame.time_usec
+            self._estimate_frame(frame)
+            if newest is not None:
+                self.skipped_frames += 1
+            newest = frame
+        if newest is not None:
+            self._control_frame(newest)
+
+    def _estimate_frame(self, frame: SimFrame) -> None:
         est = self.estimator
         est.predict(frame.imu)
         if frame.gps is not None:
@@ -208,6 +231,10 @@ class Autopilot:
             est.update_baro(frame.baro)
         if frame.mag is not None:
             est.update_mag(frame.mag)
+
+    def _control_frame(self, frame: SimFrame) -> None:
+        t = frame.imu.time_s
+        est = self.estimator
         estimate = est.estimate()
         cmd = self.commander
         if cmd.origin is None and est.origin is not None:
@@ -219,9 +246,25 @@ class Autopilot:
         command = self._control(t, estimate)
         self.sim.send_actuators(frame.time_usec, command, self.commander.armed)
         self.last_command = command
-        self.cycles.add((time.perf_counter_ns() - frame.received_ns) * 1e-3)
+        cycle_us = (time.perf_counter_ns() - frame.received_ns) * 1e-3
+        self.cycles.add(cycle_us)
+        self.load.add(cycle_us)
         self._estimate = estimate
         self._telemetry(t, estimate)
+        self._warn_if_behind()
+
+    def _warn_if_behind(self) -> None:
+        """Say so when cycles ran over their budget or frames had to be skipped, at
+        once and then at most every OVERRUN_WARN_S (wall clock), with the totals."""
+        behind = (self.load.overruns, self.skipped_frames)
+        if behind == self._behind_said or behind == (0, 0):
+            return
+        now = time.monotonic()
+        if now - self._behind_said_wall < OVERRUN_WARN_S:
+            return
+        self._behind_said, self._behind_said_wall = behind, now
+        self.commander.say(mavlink.MAV_SEVERITY_WARNING,
+                           f"Cycle over budget: {behind[0]} late, {behind[1]} frames skipped")
 
     def _control(self, t: float, estimate) -> list[float]:
         cmd = self.commander
@@ -297,7 +340,8 @@ class Autopilot:
                 if self._battery is not None else None
         if name == "SYS_STATUS":
             return telemetry.sys_status(mav, self.estimator.sensor_health(t), estimate.healthy,
-                                        cmd.armed, self._battery, armable=cmd.armable)
+                                        cmd.armed, self._battery, armable=cmd.armable,
+                                        load_permille=self.load.permille)
         if name == "EXTENDED_SYS_STATE":
             return telemetry.extended_sys_state(mav, cmd.landed_state)
         if name == "HOME_POSITION":
@@ -502,6 +546,7 @@ class Autopilot:
 
     def close(self) -> None:
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
+              f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
               f"malformed sim {self.sim.malformed}, gcs {self.gcs.malformed}, offboard setpoints "
               f"refused {self.refused_setpoints}, handler errors {self.handler_errors}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",

@@ -212,7 +212,7 @@ def _sensor_bits(sensors: SensorHealth) -> int:
 
 def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
                battery: BatterySample | None = None, drop_rate_comm: int = 0,
-               armable: bool = False):
+               armable: bool = False, load_permille: int = 0):
     """SYS_STATUS: which sensors and controllers are present, enabled and healthy.
 
     Parameters
@@ -238,6 +238,8 @@ def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
     armable : bool
         Arming would pass its checks now: MAV_SYS_STATUS_PREARM_CHECK healthy (present
         and enabled always, as PX4 reports it; MAVSDK's ``is_armable`` reads it).
+    load_permille : int
+        The control cycle's share of its frame budget [permille, 0..1000].
     """
     control = _CONTROL if armed else 0
     sensor_health = (_SENSORS if healthy else 0) if sensors is None else _sensor_bits(sensors)
@@ -256,7 +258,7 @@ def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
         voltage_mv = _int_or(battery.voltage_v * 1000.0, 0, _UINT16_MAX - 1, _UINT16_MAX)
         current_ca = _int_or(battery.current_a * 100.0, -1, _INT16_MAX, -1)
         remaining = _int_or(battery.remaining_frac * 100.0, 0, 100, -1)
-    return mav.sys_status_encode(present, enabled, health, 0, voltage_mv, current_ca,
+    return mav.sys_status_encode(present, enabled, health, load_permille, voltage_mv, current_ca,
                                  remaining, drop_rate_comm, 0, 0, 0, 0, 0)
 
 

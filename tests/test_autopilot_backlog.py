@@ -1,0 +1,117 @@
+# test_autopilot_backlog.py - a backlog of sensor frames is estimated, not flown frame by frame
+"""The autopilot's answer to falling behind (real-time mode on a busy computer): every
+new frame's samples go to the estimator, the controller runs once on the newest frame and
+its command goes out at once; the frames in between are counted as skipped, a cycle over
+its 4 ms budget is counted as late, SYS_STATUS.load reports the share of the budget, and
+a STATUSTEXT says it. (Working through a backlog frame by frame sent each command one
+more frame late: the lag that crashed a real-time flight on a loaded machine.)
+
+In-process: a real Autopilot on loopback sockets, fed frames made by the simulator's own
+Simulation and decoded by SimDecoder, its outgoing link replaced by a recorder.
+"""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from autopilot import parameters
+from autopilot.app import FRAME_BUDGET_US, Autopilot, AutopilotConfig
+from autopilot.config import CONFIG_DIR
+from autopilot.control.config import load_controller
+from autopilot.estimation.select import load_estimator_config
+from autopilot.links.mavlink import mavlink as M
+from autopilot.links.sim_link import SimDecoder
+from autopilot.vehicle.params import load_vehicle
+from sitl.server import Simulation
+from sitl.sensors import load_sensor_config
+from stack import free_udp_port
+
+
+@pytest.fixture
+def rig(monkeypatch):
+    """(autopilot, frames(n) -> the next n decoded frames, sent: [(time_usec, command)])."""
+    vehicle = load_vehicle()
+    ap = Autopilot(AutopilotConfig(
+        vehicle, load_controller(), load_estimator_config(),
+        f"udp:127.0.0.1:{free_udp_port()}", [f"udpout:127.0.0.1:{free_udp_port()}"],
+        param_defaults=parameters.defaults(CONFIG_DIR)))
+    sim = Simulation(vehicle, load_sensor_config("perfect"), 0)
+    decoder = SimDecoder()
+    sent = []
+    monkeypatch.setattr(ap.sim, "send_actuators",
+                        lambda usec, command, armed: sent.append((usec, list(command))))
+
+    def frames(n, received_ns=None):
+        out = []
+        for _ in range(n):
+            frame = None
+            for datagram in sim.datagrams():
+                frame = decoder.decode(datagram, received_ns or time.perf_counter_ns()) \
+                    or frame
+            out.append(frame)
+            sim.advance()
+        return out
+
+    yield ap, frames, sent
+    ap.close()
+
+
+def test_a_backlog_is_estimated_in_full_and_answered_once_for_the_newest(rig):
+    ap, frames, sent = rig
+    # GIVEN an autopilot that has had 1 s of frames one at a time (one answer each; its
+    # estimator initialised)
+    for frame in frames(250):
+        ap._on_frames([frame])
+    assert [usec for usec, _ in sent] == [4000 * k for k in range(250)]
+    assert ap.estimator.initialised
+    # WHEN three new frames arrive at once
+    backlog = frames(3)
+    ap._on_frames(backlog)
+    # THEN the estimator has taken every sample (its clock is the newest frame's), the
+    # controller answered once, for the newest frame, and two frames count as skipped
+    assert ap.estimator.estimate().time_s == pytest.approx(backlog[-1].imu.time_s)
+    assert [usec for usec, _ in sent[250:]] == [backlog[-1].time_usec]
+    assert ap.skipped_frames == 2 and ap.repeated_frames == 0
+
+
+def test_a_resend_of_the_answered_frame_gets_the_same_answer_and_steps_nothing(rig):
+    ap, frames, sent = rig
+    (first,) = frames(1)
+    ap._on_frames([first])
+    t = ap.estimator.estimate().time_s
+    # WHEN the simulator resends that frame (it lost our answer), alone or twice in a row
+    ap._on_frames([first, first])
+    # THEN each resend is answered with the same command, nothing is estimated again
+    assert sent == [sent[0]] * 3
+    assert ap.repeated_frames == 2 and ap.estimator.estimate().time_s == t
+    # AND a new frame followed by its own resend in one batch is answered once
+    (second,) = frames(1)
+    ap._on_frames([second, second])
+    assert [usec for usec, _ in sent[3:]] == [second.time_usec]
+
+
+def test_a_cycle_over_its_budget_is_counted_loaded_and_said(rig):
+    ap, frames, sent = rig
+    # GIVEN frames answered (on a loaded machine some may already be late: counted from
+    # here, and the warning's rate limit reset)
+    for frame in frames(5):
+        ap._on_frames([frame])
+    assert 0 <= ap.load.permille <= 1000
+    late_before = ap.load.overruns
+    ap.commander.status.clear()
+    ap._behind_said_wall = float("-inf")
+    # WHEN a frame is answered 6 ms after its datagram arrived (1.5 frames late)
+    (late,) = frames(1, received_ns=time.perf_counter_ns() - 6_000_000)
+    before = ap.load.share
+    ap._on_frames([late])
+    # THEN it counts as late, the smoothed load moves by 1/250 of at least the 1.5
+    # budgets (plus the cycle's own work), and a STATUSTEXT warns with the totals
+    assert ap.load.overruns == late_before + 1
+    assert ap.load.share - before >= (6000 / FRAME_BUDGET_US - before) / 250
+    assert [(severity, text) for severity, text in ap.commander.status] == [
+        (M.MAV_SEVERITY_WARNING,
+         f"Cycle over budget: {late_before + 1} late, 0 frames skipped")]
+    # AND SYS_STATUS carries the load in permille
+    msg = ap._message("SYS_STATUS", late.imu.time_s, ap.estimator.estimate())
+    assert msg.load == ap.load.permille
