@@ -564,15 +564,8 @@ def test_nan_and_out_of_range_controls_are_made_safe_and_counted(sim_factory, au
 
 def _pump(ap, seconds, command=None):
     """Read frames for `seconds` of wall time, answering each with `command` if given."""
-    frames = []
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < seconds:
-        msg = ap.recv(0.05)
-        if msg is not None and msg.get_type() == "HIL_SENSOR":
-            frames.append(msg.time_usec)
-            if command is not None:
-                ap.answer(msg.time_usec, command)
-    return frames
+    end = time.monotonic() + seconds
+    return _pump_until(ap, lambda _: time.monotonic() >= end, command, seconds + 10.0)
 
 
 def _pump_until(ap, done, command=None, timeout_s: float = 10.0, what: str = ""):

@@ -1,0 +1,204 @@
+"""The README's circle figures over seeds ("The circle flown over MAVLink"), in-process.
+
+`experiments.seed_sweep` flies `experiments.sensor_flight.fly_with_sensors(profile, seed)`
+(sensors, EKF, LQR, mixer, motors; no sockets; 2 laps, lap 2 on scored) for each seed.
+The module fixture flies every flight the tests need once, over 2 worker processes.
+"""
+import json
+import math
+
+import pytest
+from scipy.stats import t as student_t
+
+from experiments.seed_sweep import (PAPER_CLAIM_M, distribution, pinned, stated_accuracy_m,
+                                    sweep, sweep_jobs)
+
+# ---------------------------------------------------------------- pinned figures
+# Everything this file pins, as `python -m experiments.seed_sweep` prints it (its
+# PINNED_* lines, 4 significant digits): to re-pin, run the command above each table and
+# paste its output over it. The flights are deterministic per seed, so here they repeat
+# to the last digit; rel 1e-3 leaves room for the 4-digit rounding (<= 5e-4) and a little
+# for another machine's floating point (numpy / BLAS build, CPU), which could move them.
+REL = 1e-3
+
+# python -m experiments.seed_sweep --sensors rtk --seeds 0-11
+PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
+ 'tracking_xyz_m': [0.03854, 0.06116, 0.03483, 0.04679, 0.02301, 0.04765, 0.03707, 0.02802,
+                    0.04381, 0.02766, 0.053, 0.03471],
+ 'tracking_xyz': {'mean': 0.03969,
+                  'std': 0.01122,
+                  'upper95': 0.04551,
+                  'p95': 0.05667,
+                  'max': 0.06116,
+                  'below_5cm': 10},
+ 'tracking_mean_m': {'x': 0.01961, 'y': 0.02168, 'z': 0.02338, 'xyz': 0.03969},
+ 'estimator_mean_m': {'x': 0.019, 'y': 0.01635, 'z': 0.02222, 'xyz': 0.03495},
+ 'estimator_upper95_m': {'x': 0.02347, 'y': 0.01916, 'z': 0.02817, 'xyz': 0.04079},
+ 'estimator_rms_m': {'x': 0.02072, 'y': 0.01715, 'z': 0.02479, 'xyz': 0.03658},
+ 'estimator_rms_upper95_m': {'x': 0.0246, 'y': 0.01977, 'z': 0.03124, 'xyz': 0.04278},
+ 'estimator_max_m': {'x': 0.03053, 'y': 0.02536, 'z': 0.05091, 'xyz': 0.06355},
+ 'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 1},
+ 'saturated_mean': 0.004992}
+
+# python -m experiments.seed_sweep --sensors gps --seeds 0-5
+# (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
+PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
+ 'tracking_xyz_m': [0.5898, 1.881, 0.3738, 0.3624, 0.4102, 0.8972],
+ 'tracking_xyz': {'mean': 0.7524,
+                  'std': 0.5889,
+                  'upper95': 1.237,
+                  'p95': 1.635,
+                  'max': 1.881,
+                  'below_5cm': 0},
+ 'tracking_mean_m': {'x': 0.4438, 'y': 0.3415, 'z': 0.4176, 'xyz': 0.7524},
+ 'estimator_mean_m': {'x': 0.3994, 'y': 0.3097, 'z': 0.4434, 'xyz': 0.7165},
+ 'estimator_upper95_m': {'x': 0.5768, 'y': 0.4786, 'z': 0.9204, 'xyz': 1.204},
+ 'estimator_rms_m': {'x': 0.4453, 'y': 0.362, 'z': 0.6905, 'xyz': 0.8978},
+ 'estimator_rms_upper95_m': {'x': 0.5845, 'y': 0.5076, 'z': 1.161, 'xyz': 1.374},
+ 'estimator_max_m': {'x': 0.6669, 'y': 0.6062, 'z': 1.623, 'xyz': 1.857},
+ 'seeds_over_stated_accuracy': {'x': 1, 'y': 1, 'z': 1},
+ 'saturated_mean': 0.01519}
+
+# python -m experiments.seed_sweep --sensors perfect --seeds 0
+# (no noise: the seed changes nothing, one flight is the whole distribution)
+PINNED_PERFECT = {'seeds': [0],
+ 'tracking_xyz_m': [0.003351],
+ 'tracking_xyz': {'mean': 0.003351,
+                  'std': None,
+                  'upper95': None,
+                  'p95': 0.003351,
+                  'max': 0.003351,
+                  'below_5cm': 1},
+ 'tracking_mean_m': {'x': 0.001619, 'y': 0.00293, 'z': 0.0001498, 'xyz': 0.003351},
+ 'estimator_mean_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
+ 'estimator_rms_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
+ 'estimator_max_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
+ 'saturated_mean': 0.0}
+
+WORKERS = 2   # the development machine's cores
+
+
+@pytest.fixture(scope="module")
+def flights():
+    """{profile: [fly_one result per seed]}: every pinned flight, flown once in one pool."""
+    tables = {"rtk": PINNED_RTK, "gps": PINNED_GPS, "perfect": PINNED_PERFECT}
+    jobs = [(p, s) for p, table in tables.items() for s in table["seeds"]]
+    results = sweep_jobs(jobs, WORKERS)
+    return {p: [r for r in results if r["profile"] == p] for p in tables}
+
+
+def _flat(d, prefix=""):
+    """{'a': {'b': 1}, 'c': [2, 3]} -> {'a.b': 1, 'c[0]': 2, 'c[1]': 3}"""
+    if isinstance(d, dict):
+        return {k: v for key, sub in d.items() for k, v in _flat(sub, f"{prefix}.{key}").items()}
+    if isinstance(d, list):
+        return {k: v for i, sub in enumerate(d) for k, v in _flat(sub, f"{prefix}[{i}]").items()}
+    return {prefix: d}
+
+
+def _assert_pinned(measured: dict, table: dict) -> None:
+    got, want = _flat(measured), _flat(table)
+    assert got.keys() == want.keys()
+    off = {k: (got[k], w) for k, w in want.items()
+           if (got[k] is None) != (w is None)
+           or (w is not None and got[k] != pytest.approx(w, rel=REL))}
+    assert not off, f"moved (measured, pinned): {off}"
+
+
+# ---------------------------------------------------------------- the statistics themselves
+
+def test_distribution_against_a_hand_calculation():
+    # GIVEN five values 1..5
+    d = distribution([1.0, 2.0, 3.0, 4.0, 5.0], threshold=3.5)
+    # THEN mean 3, sample std sqrt(2.5), and the one-sided 95 % bound uses Student's
+    # t(0.95, 4 dof) = 2.132 (the printed table's value): 3 + 2.132 * 1.5811 / sqrt(5)
+    assert d["n"] == 5 and d["mean"] == pytest.approx(3.0)
+    assert d["std"] == pytest.approx(math.sqrt(2.5))
+    assert d["upper95"] == pytest.approx(3.0 + 2.132 * math.sqrt(2.5) / math.sqrt(5), rel=1e-4)
+    # AND p95 interpolates between the 4th and 5th sorted values (rank 0.95 * 4 = 3.8)
+    assert d["p95"] == pytest.approx(4.8)
+    assert (d["min"], d["max"], d["below"]) == (1.0, 5.0, 3)
+    # AND the quadratic mean is sqrt((1 + 4 + 9 + 16 + 25) / 5) = sqrt(11)
+    assert d["rms"] == pytest.approx(math.sqrt(11.0))
+    # AND its bound is the t bound on the squares' mean (11, std sqrt(93.5)), square-rooted
+    assert d["rms_upper95"] == pytest.approx(
+        math.sqrt(11.0 + 2.132 * math.sqrt(93.5) / math.sqrt(5)), rel=1e-4)
+
+
+def test_the_t_quantile_is_the_tabulated_one_for_twelve_seeds():
+    # The 12-seed bound's factor: t(0.95, 11 dof) = 1.796 (printed tables), not 1.645 (z)
+    assert student_t.ppf(0.95, 11) == pytest.approx(1.796, abs=5e-4)
+
+
+def test_results_do_not_depend_on_the_worker_count():
+    # GIVEN two rtk seeds, flown 10 s (5 s on the ground, the takeoff) to keep it cheap
+    # WHEN flown in this process (1 worker) and over 2 worker processes
+    one = sweep("rtk", [0, 1], workers=1, duration_s=10.0)
+    two = sweep("rtk", [0, 1], workers=2, duration_s=10.0)
+    # THEN every figure is the same to the last bit (json: NaN tracking, no lap 2, compares)
+    assert json.dumps(one) == json.dumps(two)
+    # AND the two seeds did fly differently (the seed reaches the sensors)
+    assert one[0]["estimator_rms_m"] != one[1]["estimator_rms_m"]
+
+
+# ---------------------------------------------------------------- rtk: the paper's 0.05 m
+
+def test_rtk_distribution_is_the_pinned_one(flights):
+    # GIVEN 12 rtk flights, seeds 0..11, lap 2 scored
+    # THEN every figure the README quotes is the one measured
+    _assert_pinned(pinned(flights["rtk"]), PINNED_RTK)
+
+
+def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(flights):
+    # GIVEN the lap-2 xyz RMS of 12 rtk flights
+    d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
+    # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
+    # (measured 4.55 cm: 9 % headroom)
+    assert d["upper95"] < PAPER_CLAIM_M
+    # AND its caveat: not every flight is (10 of 12 under 5 cm, the worst 6.1 cm: pinned)
+    assert d["max"] > PAPER_CLAIM_M
+
+
+# ---------------------------------------------------------------- gps: the estimator
+
+def test_gps_distribution_is_the_pinned_one(flights):
+    # GIVEN 6 gps flights, seeds 0..5; THEN every figure the README quotes is the one measured
+    _assert_pinned(pinned(flights["gps"]), PINNED_GPS)
+
+
+def test_gps_receivers_stated_accuracy_is_the_readmes():
+    # sensors.toml gps: hypot(0.3, 0.5) = 0.583 m per horizontal axis, hypot(0.5, 0.8) =
+    # 0.943 m vertical; this is what HIL_GPS eph / epv carry
+    acc = stated_accuracy_m("gps")
+    assert (acc["x"], acc["y"], acc["z"]) == pytest.approx(
+        (math.hypot(0.3, 0.5), math.hypot(0.3, 0.5), math.hypot(0.5, 0.8)))
+
+
+def test_gps_estimator_error_is_below_the_receivers_stated_accuracy_on_average(flights):
+    # GIVEN the estimator's RMS error per axis in 6 gps flights
+    acc = stated_accuracy_m("gps")
+    for axis in ("x", "y", "z"):
+        d = distribution([r["estimator_rms_m"][axis] for r in flights["gps"]])
+        # THEN the README's claim: the pooled RMS (the error's 1 sigma over the seeds) is
+        # below the receiver's stated 1 sigma on each axis, and so is the mean (measured
+        # pooled 0.445 / 0.362 / 0.691 m against 0.583 / 0.583 / 0.943 m)
+        assert d["rms"] < acc[axis], axis
+        assert d["mean"] < acc[axis], axis
+    # AND its caveat: single flights are not (1 of 6 over it on each axis: pinned)
+    for axis in ("x", "y", "z"):
+        assert max(r["estimator_rms_m"][axis] for r in flights["gps"]) > acc[axis], axis
+
+
+# ---------------------------------------------------------------- perfect
+
+def test_perfect_lap2_is_pinned_and_14_times_inside_the_papers_claim(flights):
+    # GIVEN the perfect-sensor flight (EKF in the loop, no noise)
+    (flight,) = flights["perfect"]
+    _assert_pinned(pinned([flight]), PINNED_PERFECT)
+    # THEN the README's "more than 14x" margin on the paper's 0.05 m (3.35 mm: 14.9x)
+    assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 14.0
+    # AND no control cycle saturates
+    assert flight["saturated_fraction"] == 0.0
