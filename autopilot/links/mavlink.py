@@ -2,9 +2,11 @@
 """pymavlink behind a small adapter.
 
 pymavlink's ``mavutil`` picks its wire version from the MAVLINK20 environment variable
-at import; it is set here, once, before anything imports mavutil, and every module of
-the autopilot takes ``mavlink`` (the generated common dialect) and ``mavutil`` from
-here rather than importing pymavlink itself.
+at import; it is set here, once, before anything imports mavutil. Everything that opens
+a link or packs messages takes ``mavlink`` (the generated common dialect) and
+``mavutil`` from here. The pure modules that only read MAV_* constants (the mission
+items, protocol and executor) import the dialect module directly: it has no wire
+version to choose.
 """
 from __future__ import annotations
 
