@@ -112,6 +112,7 @@ class Autopilot:
         self._mission_complete = False   # the last mission flown ran to its end
         self.refused_setpoints = 0
         self.handler_errors = 0          # ground-station messages whose handler raised
+        self.frame_errors = 0            # sensor frames whose handling raised
         self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
         self._setpoint_wall_s = -math.inf  # when the last offboard setpoint came [s, wall]
         self._gps = None                 # the last GPS fix (GPS_RAW_INT)
@@ -177,7 +178,10 @@ class Autopilot:
                 next_heartbeat = now + HEARTBEAT_PERIOD_S
             frames = self.sim.receive(0.05)
             if frames:
-                self._on_frames(frames)
+                try:
+                    self._on_frames(frames)
+                except Exception:          # noqa: BLE001 - the process is the controller
+                    self._frame_failed(frames[-1])
             if frames:
                 last_frame_wall, silent_reported = time.monotonic(), False
             elif last_frame_wall is not None and not silent_reported \
@@ -212,12 +216,29 @@ class Autopilot:
                 self.stale_frames += 1
                 continue
             self.last_frame_usec = frame.time_usec
+            if frame.imu is None:
+                # Refused samples (not finite): answered with the last command so that a
+                # lockstep simulator steps on; nothing is estimated or controlled on them.
+                self.sim.send_actuators(frame.time_usec, self.last_command,
+                                        self.commander.armed)
+                continue
             self._estimate_frame(frame)
             if newest is not None:
                 self.skipped_frames += 1
             newest = frame
         if newest is not None:
             self._control_frame(newest)
+
+    def _frame_failed(self, frame: SimFrame) -> None:
+        """A bug on the frame path: say it, count it, and answer the frame with the last
+        command, so that the simulator steps on and the motors are not cut."""
+        self.frame_errors += 1
+        print("autopilot: error on the frame path:", file=sys.stderr)
+        traceback.print_exc(file=sys.stderr)
+        self.commander.say(mavlink.MAV_SEVERITY_CRITICAL,
+                           f"Internal error #{self.frame_errors} on a sensor frame")
+        self.last_frame_usec = max(self.last_frame_usec, frame.time_usec)
+        self.sim.send_actuators(frame.time_usec, self.last_command, self.commander.armed)
 
     def _estimate_frame(self, frame: SimFrame) -> None:
         est = self.estimator
@@ -547,8 +568,10 @@ class Autopilot:
     def close(self) -> None:
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
               f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
-              f"malformed sim {self.sim.malformed}, gcs {self.gcs.malformed}, offboard setpoints "
-              f"refused {self.refused_setpoints}, handler errors {self.handler_errors}; cycle p50 "
+              f"malformed sim {self.sim.malformed}, non-finite sim {self.sim.decoder.non_finite}, "
+              f"gcs {self.gcs.malformed}, offboard setpoints "
+              f"refused {self.refused_setpoints}, handler errors {self.handler_errors}, "
+              f"frame errors {self.frame_errors}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",
               file=sys.stderr)
         self.sim.close()

@@ -35,13 +35,15 @@ class SimFrame:
     """One sensor frame: everything the simulator sent for `time_usec`.
 
     received_ns: perf_counter_ns() when its datagram was read, before decoding.
+    imu None: HIL_SENSOR carried a NaN or an infinity in a field it says is updated; the
+    frame keeps its time (so that it can be answered) and carries no sample at all.
     battery: the frame's BATTERY_STATUS, if it carried one (the simulator sends it at
     its own rate, 10 Hz by default), stamped with the frame's time.
     """
 
     time_usec: int
     received_ns: int
-    imu: ImuSample
+    imu: ImuSample | None     # None: the frame's sensor values were not finite (refused)
     mag: MagSample | None
     baro: BaroSample | None
     gps: GpsFix | None
@@ -88,6 +90,17 @@ def _battery(m) -> tuple[float, float, float, float, float]:
             float(m.current_consumed) if m.current_consumed != -1 else nan,
             m.battery_remaining * 0.01 if m.battery_remaining != -1 else nan,
             m.energy_consumed * 100.0 if m.energy_consumed != -1 else nan)
+
+
+def _finite(m, bits: int) -> bool:
+    """Every HIL_SENSOR field the estimator will read (the IMU always, mag and baro when
+    `bits` say they are new) is a finite number."""
+    values = [m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro]
+    if bits & _MAG_BITS:
+        values += (m.xmag, m.ymag, m.zmag)
+    if bits & _BARO_BITS:
+        values += (m.pressure_alt, m.abs_pressure)
+    return all(math.isfinite(v) for v in values)
 
 
 class SimLink:
@@ -152,6 +165,7 @@ class SimDecoder:
     def __init__(self, mav=None):
         self.mav = mav or encoder(0)
         self.malformed = 0      # datagrams (or their tails) that did not decode
+        self.non_finite = 0     # sensor frames refused for a NaN or infinite value
         self._pending_gps: GpsFix | None = None
         self._pending_battery: tuple | None = None
 
@@ -194,6 +208,10 @@ class SimDecoder:
         if battery is not None:
             self._pending_battery = None
             battery = BatterySample(t, *battery)
+        if not _finite(m, bits):
+            # A NaN never reaches the estimator: the whole frame's samples are refused
+            self.non_finite += 1
+            return SimFrame(m.time_usec, received_ns, None, None, None, None, None)
         return SimFrame(
             m.time_usec, received_ns, _imu(m, t),
             MagSample(t, frd_to_flu((m.xmag, m.ymag, m.zmag))) if bits & _MAG_BITS else None,

@@ -1,16 +1,19 @@
-# test_autopilot_backlog.py - a backlog of sensor frames is estimated, not flown frame by frame
-"""The autopilot's answer to falling behind (real-time mode on a busy computer): every
-new frame's samples go to the estimator, the controller runs once on the newest frame and
-its command goes out at once; the frames in between are counted as skipped, a cycle over
-its 4 ms budget is counted as late, SYS_STATUS.load reports the share of the budget, and
-a STATUSTEXT says it. (Working through a backlog frame by frame sent each command one
-more frame late: the lag that crashed a real-time flight on a loaded machine.)
+# test_autopilot_frame_path.py - the autopilot's frame path when the frames go wrong
+"""A backlog (real-time mode on a busy computer): every new frame's samples go to the
+estimator, the controller runs once on the newest frame and its command goes out at once;
+the frames in between are counted as skipped, a cycle over its 4 ms budget as late,
+SYS_STATUS.load reports the share of the budget, and a STATUSTEXT says it. (Working
+through a backlog frame by frame sent each command one more frame late: the lag that
+crashed a real-time flight on a loaded machine.) A frame with a NaN sample: refused,
+counted, answered with the last command, nothing estimated on it. A bug on the frame
+path: answered, counted, said; the process lives.
 
 In-process: a real Autopilot on loopback sockets, fed frames made by the simulator's own
 Simulation and decoded by SimDecoder, its outgoing link replaced by a recorder.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
@@ -20,7 +23,7 @@ from autopilot.app import FRAME_BUDGET_US, Autopilot, AutopilotConfig
 from autopilot.config import CONFIG_DIR
 from autopilot.control.config import load_controller
 from autopilot.estimation.select import load_estimator_config
-from autopilot.links.mavlink import mavlink as M
+from autopilot.links.mavlink import encoder, mavlink as M
 from autopilot.links.sim_link import SimDecoder
 from autopilot.vehicle.params import load_vehicle
 from sitl.server import Simulation
@@ -115,3 +118,61 @@ def test_a_cycle_over_its_budget_is_counted_loaded_and_said(rig):
     # AND SYS_STATUS carries the load in permille
     msg = ap._message("SYS_STATUS", late.imu.time_s, ap.estimator.estimate())
     assert msg.load == ap.load.permille
+
+
+def _hil_sensor(frame, **fields) -> bytes:
+    imu = frame.imu
+    values = dict(xacc=imu.accel_m_s2[0], yacc=-imu.accel_m_s2[1], zacc=-imu.accel_m_s2[2],
+                  xgyro=imu.gyro_rad_s[0], ygyro=-imu.gyro_rad_s[1], zgyro=-imu.gyro_rad_s[2])
+    values.update(fields)
+    msg = M.MAVLink_hil_sensor_message(
+        frame.time_usec, values["xacc"], values["yacc"], values["zacc"], values["xgyro"],
+        values["ygyro"], values["zgyro"], 0.2, 0.0, 0.4, 955.0, 0.0, 488.0, 20.0,
+        0x7 | 0x38 | 0x1C0 | 0x200 | 0x800, 0)
+    return msg.pack(encoder(1))
+
+
+def test_a_frame_with_a_nan_sample_is_refused_counted_and_answered_with_the_last_command(rig):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    t = ap.estimator.estimate().time_s
+    (good,) = frames(1)
+    # GIVEN the next frame as the simulator sends it, but with a NaN roll rate
+    decoder = SimDecoder()
+    bad = decoder.decode(_hil_sensor(good, xgyro=math.nan), time.perf_counter_ns())
+    finite = SimDecoder().decode(_hil_sensor(good), time.perf_counter_ns())
+    # THEN the decoder refuses its samples (and counts it), not the same frame made finite
+    assert bad.imu is None and bad.mag is None and bad.baro is None and decoder.non_finite == 1
+    assert finite.imu is not None and finite.time_usec == bad.time_usec
+    # AND the autopilot answers it with the last command and estimates nothing on it
+    ap._on_frames([bad])
+    assert sent[-1] == (bad.time_usec, sent[-2][1])
+    assert ap.estimator.estimate().time_s == t
+    assert all(math.isfinite(v) for v in ap.estimator.estimate().position_m)
+    # AND a resend of it is a repeat; the next finite frame flies as before
+    ap._on_frames([bad])
+    assert ap.repeated_frames == 1
+    (after,) = frames(1)
+    ap._on_frames([after])
+    assert sent[-1][0] == after.time_usec
+    assert ap.estimator.estimate().time_s == pytest.approx(after.imu.time_s)
+
+
+def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatch):
+    ap, frames, sent = rig
+    (first, second) = frames(2)
+    ap._on_frames([first])
+
+    def boom(*_):
+        raise RuntimeError("a bug")
+    monkeypatch.setattr(ap, "_estimate_frame", boom)
+    # WHEN handling a frame raises (the loop's try/except around _on_frames hands it on)
+    try:
+        ap._on_frames([second])
+    except RuntimeError:
+        ap._frame_failed(second)
+    # THEN the frame is answered with the last command, counted and said
+    assert sent[-1] == (second.time_usec, sent[0][1])
+    assert ap.frame_errors == 1
+    assert any("Internal error #1 on a sensor frame" in t for _, t in ap.commander.status)
