@@ -120,6 +120,7 @@ class Autopilot:
         self._estimate = None
         self._reference = None
         self._thrust_share = None        # last collective thrust / hover (landed detection)
+        self._last_wrench = None         # [T, tau_phi, tau_theta, tau_psi] last achieved
         self._announced_state = None
         self.commander.say(mavlink.MAV_SEVERITY_INFO,
                            f"quadpilot: estimator {self.estimator.name}, LQR at "
@@ -300,7 +301,15 @@ class Autopilot:
         sp = setpoint_from_flat(ref, self.vehicle, time_s=t,
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
-        mixed = self.mixer.mix(self.controller.update(estimate.state_vector(), sp))
+        state = estimate.state_vector()
+        if cmd.on_ground:
+            # Spooled up but not yet airborne: horizontal position and velocity are not
+            # fed back, as PX4 does until lift-off. The ground holds the vehicle, and a
+            # horizontal error there only tilts it over its legs (0.3 m tipped one over).
+            state = state.copy()
+            state[0:2], state[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
+        mixed = self.mixer.mix(self.controller.update(state, sp))
+        self._last_wrench = mixed.wrench_achieved.tolist()
         self._thrust_share = float(mixed.wrench_achieved[0]) / self.vehicle.hover_thrust_n
         if mixed.saturated:
             self.saturated_cycles += 1

@@ -13,6 +13,7 @@ Simulation and decoded by SimDecoder, its outgoing link replaced by a recorder.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -176,3 +177,33 @@ def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatc
     assert sent[-1] == (second.time_usec, sent[0][1])
     assert ap.frame_errors == 1
     assert any("Internal error #1 on a sensor frame" in t for _, t in ap.commander.status)
+
+
+def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    t = ap.estimator.estimate().time_s
+    # GIVEN an armed vehicle taking off (spooled up, still on the ground)
+    assert ap.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [math.nan] * 6,
+                                       t) == M.MAV_RESULT_ACCEPTED
+    assert ap.commander.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 7, t) == \
+        M.MAV_RESULT_ACCEPTED
+    t_climb = t + 0.1       # spooled up (the reference starts to climb), on the ground
+    here = ap.estimator.estimate()
+    away = dataclasses.replace(here, position_m=(here.position_m[0] + 0.3,
+                                                 *here.position_m[1:]))
+    torques = {}
+    for name, est in (("here", here), ("away", away)):
+        ap._control(t_climb, est)
+        torques[name] = ap._last_wrench
+    # THEN 0.3 m off its reference it asks for the same torques as on it: no tilt
+    assert torques["here"] is not None
+    assert ap.commander.on_ground and not ap.commander.motors_idle(t_climb)
+    assert torques["away"] == pytest.approx(torques["here"], abs=1e-12)
+    # AND once airborne the same error is fed back (a roll/pitch torque appears)
+    ap.commander.on_ground = False
+    ap._control(t_climb, here)
+    airborne_here = ap._last_wrench
+    ap._control(t_climb, away)
+    assert abs(ap._last_wrench[2] - airborne_here[2]) > 1e-3
