@@ -119,8 +119,7 @@ class Autopilot:
         self._battery = None             # the last battery measurement (BATTERY_STATUS)
         self._estimate = None
         self._reference = None
-        self._thrust_share = None        # last collective thrust / hover (landed detection)
-        self._last_wrench = None         # [T, tau_phi, tau_theta, tau_psi] last achieved
+        self._last_mix = None            # the mixer's last MixResult (landed detection)
         self._announced_state = None
         self.commander.say(mavlink.MAV_SEVERITY_INFO,
                            f"quadpilot: estimator {self.estimator.name}, LQR at "
@@ -210,8 +209,7 @@ class Autopilot:
             if frame.time_usec == self.last_frame_usec:
                 self.repeated_frames += 1
                 if newest is None:   # the simulator lost our answer: the same again
-                    self.sim.send_actuators(frame.time_usec, self.last_command,
-                                            self.commander.armed)
+                    self._answer_again(frame)
                 continue
             if frame.time_usec < self.last_frame_usec:
                 self.stale_frames += 1
@@ -220,8 +218,7 @@ class Autopilot:
             if frame.imu is None:
                 # Refused samples (not finite): answered with the last command so that a
                 # lockstep simulator steps on; nothing is estimated or controlled on them.
-                self.sim.send_actuators(frame.time_usec, self.last_command,
-                                        self.commander.armed)
+                self._answer_again(frame)
                 continue
             self._estimate_frame(frame)
             if newest is not None:
@@ -239,6 +236,10 @@ class Autopilot:
         self.commander.say(mavlink.MAV_SEVERITY_CRITICAL,
                            f"Internal error #{self.frame_errors} on a sensor frame")
         self.last_frame_usec = max(self.last_frame_usec, frame.time_usec)
+        self._answer_again(frame)
+
+    def _answer_again(self, frame: SimFrame) -> None:
+        """Answer `frame` with the last command, computing nothing new."""
         self.sim.send_actuators(frame.time_usec, self.last_command, self.commander.armed)
 
     def _estimate_frame(self, frame: SimFrame) -> None:
@@ -264,7 +265,9 @@ class Autopilot:
         # Offboard setpoints are a link: their loss is timed on the wall clock.
         cmd.setpoints_streaming = \
             time.monotonic() - self._setpoint_wall_s <= cmd.settings.offboard_loss_s
-        cmd.update(t, estimate, self._thrust_share)
+        mix = self._last_mix
+        cmd.update(t, estimate, None if mix is None else
+                   float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n)
         command = self._control(t, estimate)
         self.sim.send_actuators(frame.time_usec, command, self.commander.armed)
         self.last_command = command
@@ -308,9 +311,7 @@ class Autopilot:
             # horizontal error there only tilts it over its legs (0.3 m tipped one over).
             state = state.copy()
             state[0:2], state[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
-        mixed = self.mixer.mix(self.controller.update(state, sp))
-        self._last_wrench = mixed.wrench_achieved.tolist()
-        self._thrust_share = float(mixed.wrench_achieved[0]) / self.vehicle.hover_thrust_n
+        mixed = self._last_mix = self.mixer.mix(self.controller.update(state, sp))
         if mixed.saturated:
             self.saturated_cycles += 1
         k = 1.0 / self._omega_max
@@ -441,7 +442,8 @@ class Autopilot:
         kind = msg.get_type()
         print(f"autopilot: error handling {kind}: {error!r}", file=sys.stderr)
         traceback.print_exc(file=sys.stderr)
-        self.commander.say(mavlink.MAV_SEVERITY_CRITICAL, f"Internal error #{self.handler_errors} on {kind}, refused")
+        self.commander.say(mavlink.MAV_SEVERITY_CRITICAL,
+                           f"Internal error #{self.handler_errors} on {kind}, refused")
         mav = self.gcs.mav
         try:
             if kind in ("COMMAND_LONG", "COMMAND_INT"):

@@ -187,8 +187,9 @@ def main(argv=None) -> int:
     for block, s in NEES_BLOCKS.items():
         nees, dof = mc["nees"][block], s.stop - s.start
         lo, hi, n_eff = mean_band(nees, dof)
+        epochs = nees.shape[1]
         print(f"{block:12s} {nees.mean():6.2f} {dof:3d} {lo:8.2f}..{hi:<7.2f} {n_eff:5.0f} "
-              f"{epoch_misses(nees, dof):6d} of {nees.shape[1]} (<= {allowed_misses(nees.shape[1])})")
+              f"{epoch_misses(nees, dof):6d} of {epochs} (<= {allowed_misses(epochs)})")
     cfg = load_ekf_config()
     gates = {"gps_hpos": (cfg.gps_gate_sigma, 2), "gps_vpos": (cfg.gps_gate_sigma, 1),
              "gps_vel": (cfg.gps_gate_sigma, 3), "baro": (cfg.baro_gate_sigma, 1),

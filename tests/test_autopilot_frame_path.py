@@ -196,7 +196,7 @@ def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     torques = {}
     for name, est in (("here", here), ("away", away)):
         ap._control(t_climb, est)
-        torques[name] = ap._last_wrench
+        torques[name] = ap._last_mix.wrench_achieved.tolist()
     # THEN 0.3 m off its reference it asks for the same torques as on it: no tilt
     assert torques["here"] is not None
     assert ap.commander.on_ground and not ap.commander.motors_idle(t_climb)
@@ -204,6 +204,6 @@ def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     # AND once airborne the same error is fed back (a roll/pitch torque appears)
     ap.commander.on_ground = False
     ap._control(t_climb, here)
-    airborne_here = ap._last_wrench
+    airborne_here = ap._last_mix.wrench_achieved.tolist()
     ap._control(t_climb, away)
-    assert abs(ap._last_wrench[2] - airborne_here[2]) > 1e-3
+    assert abs(ap._last_mix.wrench_achieved.tolist()[2] - airborne_here[2]) > 1e-3

@@ -123,8 +123,8 @@ def test_every_hostile_command_gets_exactly_one_ack(flown):
     # AND an infinite mode is DENIED (MAV_RESULT_DENIED: supported, invalid parameters),
     # the command that used to end the process
     set_mode = flown["acks"][M.MAV_CMD_DO_SET_MODE]
-    first_field_inf = set_mode[len(BAD_FLOATS) * 0 + 1]
-    assert first_field_inf == M.MAV_RESULT_DENIED
+    assert BAD_FLOATS[1] == math.inf
+    assert set_mode[1] == M.MAV_RESULT_DENIED     # param1 = inf: the second one sent
     assert all(len(r) == 1 and r[0] != M.MAV_RESULT_FAILED for r in flown["int_acks"])
     assert any("not finite" in t for t in flown["statustexts"])
 

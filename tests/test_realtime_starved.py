@@ -3,8 +3,8 @@
 shares (os.sched_setaffinity; the competitor is bounded in time): the scheduler hands the
 autopilot the core in slices, frames pile up behind it, and it must absorb them (every
 sample estimated, the controller run once on the newest: autopilot/app.py _on_frames),
-count them, and fly on. One lap at --speed 2 (29 s of wall time); --speed 1 (twice as long) is measured for the
-README with the same procedure, not in the suite.
+count them, and fly on. One lap at --speed 2 (29 s of wall time); --speed 1 (twice as
+long) is not flown yet.
 """
 from __future__ import annotations
 
