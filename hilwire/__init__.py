@@ -1,0 +1,29 @@
+# hilwire - the wire format of the simulator link, shared by sitl and the autopilot
+"""MAVLink 2 framing for the hot HIL messages, without pymavlink on the hot path.
+
+Both processes import this package and neither imports the other's internals.
+pymavlink stays for everything else (the ground-station links, the rare messages).
+"""
+from hilwire.codec import (  # noqa: F401  (the package's API)
+    BATTERY_STATUS,
+    HEARTBEAT,
+    HIL_ACTUATOR_CONTROLS,
+    HIL_GPS,
+    HIL_SENSOR,
+    HIL_STATE_QUATERNION,
+    BatteryStatus,
+    Decoder,
+    Encoder,
+    Heartbeat,
+    HilActuatorControls,
+    HilGps,
+    HilSensor,
+    HilStateQuaternion,
+    crc16,
+)
+
+__all__ = [
+    "BATTERY_STATUS", "HEARTBEAT", "HIL_ACTUATOR_CONTROLS", "HIL_GPS", "HIL_SENSOR",
+    "HIL_STATE_QUATERNION", "BatteryStatus", "Decoder", "Encoder", "Heartbeat",
+    "HilActuatorControls", "HilGps", "HilSensor", "HilStateQuaternion", "crc16",
+]
