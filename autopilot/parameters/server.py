@@ -2,7 +2,10 @@
 """ParamServer: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET in, messages out.
 
 ``handle(msg)`` returns the messages to send (PARAM_VALUE, STATUSTEXT); the caller owns
-the links. Behaviour (https://mavlink.io/en/services/parameter.html, and PX4's where the
+the links. It does no socket I/O, but it is not pure: with ``save`` a path (as
+``app.py`` passes ``--params FILE``), a PARAM_SET that is taken writes that file before
+``handle`` returns (``store.save``: atomic, with fsync of the file and its folder).
+Behaviour (https://mavlink.io/en/services/parameter.html, and PX4's where the
 spec leaves a choice):
 
 - A request is ours if target_system and target_component are 0 (all) or ours; other

@@ -5,7 +5,8 @@ Rotor 1 is at the front (+x body), 2 left (+y), 3 back, 4 right. Rotors 1 and 3 
 counter-clockwise seen from above (about +z body, FLU), 2 and 4 clockwise: the yaw row
 below (a rotor's reaction torque opposes its spin, so -cQ for rotors 1 and 3) and the
 plant's gyroscopic term (``sitl/dynamics.py``: rotor momentum Jr (w1 - w2 + w3 - w4) e_z)
-both say so; the paper's text calls 1 and 3 clockwise, and the equations are followed.
+both say so; the paper's text calls 1 and 3 clockwise, and the equations are followed
+(``tests/test_rotor_directions.py`` holds the mixer, the plant and this text together).
 With ``s = omega**2`` (rotor speeds squared, [(rad/s)^2]) the wrench
 ``w = [T, tau_phi, tau_theta, tau_psi]`` ([N, N m, N m, N m]) is ``w = M @ s`` with the
 paper's effectiveness matrix, exactly::
