@@ -1,6 +1,6 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--instance N] [--params FILE]
+[--instance N] [--params FILE] [--stage-times FILE]
 
 Parameters set from a ground station persist in --params (default: one file per instance
 under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     parser.add_argument("--params", type=Path, default=None, metavar="FILE",
                         help="persisted parameters, NAME VALUE lines (default: "
                              "~/.local/state/quadpilot/instance_N/params.txt)")
+    parser.add_argument("--stage-times", type=Path, default=None, metavar="FILE",
+                        help="write where each control cycle's time went (JSON) at exit")
     args = parser.parse_args(argv)
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
@@ -66,7 +68,8 @@ def main(argv=None) -> int:
             sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
             system_id=args.instance + 1,
-            param_defaults=defaults, params_persisted=persisted, params_path=params_path)
+            param_defaults=defaults, params_persisted=persisted, params_path=params_path,
+            stage_times=args.stage_times)
         autopilot = Autopilot(cfg)
     except (ConfigError, UnstableLoopError, ValueError) as e:
         where = f" (with the parameters in {params_path})" if persisted else ""

@@ -88,7 +88,7 @@ class Commander:
         self._landed_at: float | None = None
         self._pending_takeoff_alt: float | None = None
         self._setpoint = None                # the newest offboard setpoint
-        self.setpoints_streaming = False     # the caller's judgement: one came within
+        self._streaming = False              # the caller's judgement: one came within
                                              # offboard_loss_s (wall clock, link liveness)
         self._armed_at: float | None = None  # arming time while not yet airborne [s]
 
@@ -157,7 +157,7 @@ class Commander:
             return MAV.MAV_RESULT_DENIED
         self.armed = True
         self._armed_at = t_s
-        self.nav.home_m = np.array(est.position_m)
+        self.nav.set_home(est.position_m)
         self.home_set = True
         self.say(MAV.MAV_SEVERITY_INFO, f"Armed (estimator {self.estimator_name})")
         # A mode chosen while disarmed starts now (PX4: arm in Mission or Takeoff).
@@ -212,7 +212,7 @@ class Commander:
             self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
             return MAV.MAV_RESULT_DENIED
         if mode is FlightMode.OFFBOARD and not (self._setpoint is not None
-                                               and self.setpoints_streaming):
+                                               and self._streaming):
             # PX4 too: stream setpoints first, then switch (else there is nothing to fly).
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard denied: no setpoints streaming")
             return MAV.MAV_RESULT_TEMPORARILY_REJECTED
@@ -249,7 +249,7 @@ class Commander:
         """The newest SET_POSITION_TARGET_LOCAL_NED, parsed (kept in any mode, so that a
         switch to offboard has one; followed at once while offboard flies)."""
         self._setpoint = setpoint
-        self.setpoints_streaming = True
+        self._streaming = True
         if self.mode is FlightMode.OFFBOARD and self.armed:
             self.nav.set_offboard(setpoint, t_s)
 
@@ -260,17 +260,32 @@ class Commander:
         return not self.armed and est is not None and est.healthy and self.on_ground
 
     # -- every cycle -------------------------------------------------------------------
-    def update(self, t_s: float, estimate: StateEstimate,
-               thrust_share: float | None = None) -> None:
-        """Landed detection, auto-disarm, offboard loss, end of takeoff and mission.
+    def set_origin(self, origin) -> None:
+        """The estimator's geodetic origin (lat [deg], lon [deg], alt [m AMSL]), once known."""
+        self.origin = tuple(origin)
 
+    def set_mission(self, items: tuple) -> None:
+        """The mission items a mission start will fly (a new upload replaces them)."""
+        self.mission_items = tuple(items)
+
+    def configure(self, settings: CommanderSettings) -> None:
+        self.settings = settings
+
+    def update(self, t_s: float, estimate: StateEstimate, reference,
+               thrust_share: float | None = None, setpoints_streaming: bool = False) -> None:
+        """Landed detection, auto-disarm, offboard loss, end of takeoff.
+
+        reference: the navigator's reference this frame (FlatOutput or None).
         thrust_share: the collective thrust last commanded over hover thrust (None:
-        unknown; then only the height tells a landing)."""
+        unknown; then only the height tells a landing).
+        setpoints_streaming: an offboard setpoint came within offboard_loss_s (the
+        caller times it on the wall clock: link liveness)."""
         self._estimate = estimate
+        self._streaming = setpoints_streaming
         if not estimate.healthy:
             return
         self.nav.observe(estimate.position_m)
-        if self.mode is FlightMode.OFFBOARD and not self.setpoints_streaming:
+        if self.mode is FlightMode.OFFBOARD and not setpoints_streaming:
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard setpoints lost: position hold")
             self.set_mode(FlightMode.POSCTL, t_s)
         if self.mode is FlightMode.AUTO_TAKEOFF and self.armed \
@@ -282,7 +297,7 @@ class Commander:
         if not self.armed and self.on_ground and not self.home_set:
             # PX4 too: home at the first good position on the ground (reset on arming),
             # so a ground station knows it before the flight.
-            self.nav.home_m = np.array(estimate.position_m)
+            self.nav.set_home(estimate.position_m)
             self.home_set = True
         height = estimate.position_m[2] - float(self.nav.home_m[2])
         vx, vy, vz = estimate.velocity_m_s
@@ -304,8 +319,8 @@ class Commander:
                     and 0 < self.settings.preflight_disarm_s <= t_s - self._armed_at:
                 self.disarm(t_s, reason="no takeoff")
             return
-        ref = self.nav.flat(t_s)
-        ref_on_ground = ref is not None and ref.position_m[2] <= self.nav.home_m[2] + 1e-3
+        ref_on_ground = reference is not None \
+            and reference.position_m[2] <= self.nav.home_m[2] + 1e-3
         down = height_lp < LANDED_HEIGHT_M or thrust_lp < LANDED_THRUST_SHARE
         if ref_on_ground and down and abs(vz_lp) < LANDED_VZ_M_S and vxy_lp < LANDED_VXY_M_S:
             if self._still_since is None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "BatterySample", "StateEstimate",
-           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S"]
+           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S", "SensorFrame", "Snapshot"]
 
 Vec3 = tuple[float, float, float]
 
@@ -123,6 +123,26 @@ class SensorHealth:
 
 
 @dataclass(frozen=True)
+class SensorFrame:
+    """One sensor frame: everything the simulator sent for `time_usec` [us], decoded.
+
+    received_ns: perf_counter_ns() when its datagram was read, before decoding.
+    imu None: HIL_SENSOR carried a NaN or an infinity in a field it says is updated; the
+    frame keeps its time (so that it can be answered) and carries no sample at all.
+    battery: the frame's BATTERY_STATUS, if it carried one (the simulator sends it at
+    its own rate, 10 Hz by default), stamped with the frame's time.
+    """
+
+    time_usec: int
+    received_ns: int
+    imu: ImuSample | None     # None: the frame's sensor values were not finite (refused)
+    mag: MagSample | None
+    baro: BaroSample | None
+    gps: GpsFix | None
+    battery: BatterySample | None = None
+
+
+@dataclass(frozen=True)
 class StateEstimate:
     """The estimator's output at `time_s` [s], in the paper's frames.
 
@@ -157,3 +177,41 @@ class Setpoint:
     time_s: float
     x_ref: np.ndarray
     u_ff: np.ndarray
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the flight core did with one sensor frame: plain data for telemetry and logs.
+
+    time_s [s, simulated]; estimate: StateEstimate (None before the first frame);
+    reference: the navigator's FlatOutput flown this frame (None when disarmed or idle);
+    mode: the FlightMode; landed_state: MAV_LANDED_STATE; home_m [m, local ENU];
+    origin: the estimator's geodetic origin (lat, lon [deg], alt [m AMSL]) or None;
+    gps, battery: the newest fix and battery sample (None: none yet); throttle: mean
+    rotor command [0..1]; mission_seq: the current item (None: no mission flying);
+    mission_reached: items reached this frame (events, each reported once);
+    mission_state, mission_mode: MISSION_CURRENT's fields; saturated: the mixer had to
+    desaturate this frame's command; saturated_fraction: of the armed control cycles,
+    those it had to.
+    """
+
+    time_s: float
+    estimate: "StateEstimate | None"
+    reference: object
+    armed: bool
+    armable: bool
+    mode: object
+    landed_state: int
+    home_set: bool
+    home_m: np.ndarray
+    origin: tuple | None
+    sensors: "SensorHealth | None"
+    gps: "GpsFix | None"
+    battery: "BatterySample | None"
+    throttle: float
+    mission_seq: int | None
+    mission_reached: tuple
+    mission_state: int
+    mission_mode: int
+    saturated: bool
+    saturated_fraction: float

@@ -67,13 +67,25 @@ class Navigator:
         self.mission = None                  # the executor while a mission flies
         self.landing = False                 # True while the source ends on the ground
         self.takeoff_done_s = math.inf       # when the takeoff's climb ends (its hold starts)
+        self.current: FlatOutput | None = None  # the reference `advance` gave last
 
-    def flat(self, t_s: float) -> FlatOutput | None:
-        """The reference now (this advances a mission's clock)."""
-        return None if self._source is None else self._source.flat(t_s)
+    def advance(self, t_s: float) -> FlatOutput | None:
+        """The reference at `t_s`: the one call that moves the source's clock (a
+        mission's current item, an offboard reference's state) to `t_s`. The flight
+        core calls it once per frame; everything else reads `peek` or `current`."""
+        ref = None if self._source is None else self._source.flat(t_s)
+        self.current = ref
+        return ref
+
+    def configure(self, settings: NavigatorSettings) -> None:
+        self.settings = settings
+
+    def set_home(self, position_m) -> None:
+        """Home [m, local ENU]: the reference heights of takeoff, landing and RTL."""
+        self.home_m = np.array(position_m, dtype=float)
 
     def peek(self, t_s: float) -> FlatOutput | None:
-        """The planned reference at any time, without advancing anything."""
+        """The planned reference at any time, moving no clock."""
         if self._source is None:
             return None
         if self.mission is not None:
@@ -158,6 +170,12 @@ class Navigator:
             traj.append(LineTo(traj.next_start(), home_above, s.cruise_speed_m_s))
         traj.append(Land(traj.next_start(), s.descent_rate_m_s, self.home_m[2]))
         self.landing = True
+
+    def restart_mission(self, t_s: float, seq: int) -> None:
+        """Re-plan the mission in flight from item `seq`, starting where the reference is
+        (a new mission uploaded, or MISSION_SET_CURRENT)."""
+        if self.mission is not None:
+            self.mission.start(t_s, self._start(t_s, None), seq=seq)
 
     def fly_mission(self, t_s: float, executor, ground_position_m=None) -> None:
         """Hand the reference to a mission executor, starting where the reference is."""

@@ -68,13 +68,13 @@ def test_a_backlog_is_estimated_in_full_and_answered_once_for_the_newest(rig):
     for frame in frames(250):
         ap._on_frames([frame])
     assert [usec for usec, _ in sent] == [4000 * k for k in range(250)]
-    assert ap.estimator.initialised
+    assert ap.core.estimator.initialised
     # WHEN three new frames arrive at once
     backlog = frames(3)
     ap._on_frames(backlog)
     # THEN the estimator has taken every sample (its clock is the newest frame's), the
     # controller answered once, for the newest frame, and two frames count as skipped
-    assert ap.estimator.estimate().time_s == pytest.approx(backlog[-1].imu.time_s)
+    assert ap.core.estimator.estimate().time_s == pytest.approx(backlog[-1].imu.time_s)
     assert [usec for usec, _ in sent[250:]] == [backlog[-1].time_usec]
     assert ap.skipped_frames == 2 and ap.repeated_frames == 0
 
@@ -83,12 +83,12 @@ def test_a_resend_of_the_answered_frame_gets_the_same_answer_and_steps_nothing(r
     ap, frames, sent = rig
     (first,) = frames(1)
     ap._on_frames([first])
-    t = ap.estimator.estimate().time_s
+    t = ap.core.estimator.estimate().time_s
     # WHEN the simulator resends that frame (it lost our answer), alone or twice in a row
     ap._on_frames([first, first])
     # THEN each resend is answered with the same command, nothing is estimated again
     assert sent == [sent[0]] * 3
-    assert ap.repeated_frames == 2 and ap.estimator.estimate().time_s == t
+    assert ap.repeated_frames == 2 and ap.core.estimator.estimate().time_s == t
     # AND a new frame followed by its own resend in one batch is answered once
     (second,) = frames(1)
     ap._on_frames([second, second])
@@ -103,7 +103,7 @@ def test_a_cycle_over_its_budget_is_counted_loaded_and_said(rig):
         ap._on_frames([frame])
     assert 0 <= ap.load.permille <= 1000
     late_before = ap.load.overruns
-    ap.commander.status.clear()
+    ap.core.commander.status.clear()
     ap._behind_said_wall = float("-inf")
     # WHEN a frame is answered 6 ms after its datagram arrived (1.5 frames late)
     (late,) = frames(1, received_ns=time.perf_counter_ns() - 6_000_000)
@@ -113,11 +113,11 @@ def test_a_cycle_over_its_budget_is_counted_loaded_and_said(rig):
     # budgets (plus the cycle's own work), and a STATUSTEXT warns with the totals
     assert ap.load.overruns == late_before + 1
     assert ap.load.share - before >= (6000 / FRAME_BUDGET_US - before) / 250
-    assert [(severity, text) for severity, text in ap.commander.status] == [
+    assert [(severity, text) for severity, text in ap.core.commander.status] == [
         (M.MAV_SEVERITY_WARNING,
          f"Cycle over budget: {late_before + 1} late, 0 frames skipped")]
     # AND SYS_STATUS carries the load in permille
-    msg = ap._message("SYS_STATUS", late.imu.time_s, ap.estimator.estimate())
+    (msg,) = ap.publisher.build("SYS_STATUS", ap.core.snapshot())
     assert msg.load == ap.load.permille
 
 
@@ -137,7 +137,7 @@ def test_a_frame_with_a_nan_sample_is_refused_counted_and_answered_with_the_last
     ap, frames, sent = rig
     for frame in frames(250):
         ap._on_frames([frame])
-    t = ap.estimator.estimate().time_s
+    t = ap.core.estimator.estimate().time_s
     (good,) = frames(1)
     # GIVEN the next frame as the simulator sends it, but with a NaN roll rate
     decoder = SimDecoder()
@@ -149,15 +149,15 @@ def test_a_frame_with_a_nan_sample_is_refused_counted_and_answered_with_the_last
     # AND the autopilot answers it with the last command and estimates nothing on it
     ap._on_frames([bad])
     assert sent[-1] == (bad.time_usec, sent[-2][1])
-    assert ap.estimator.estimate().time_s == t
-    assert all(math.isfinite(v) for v in ap.estimator.estimate().position_m)
+    assert ap.core.estimator.estimate().time_s == t
+    assert all(math.isfinite(v) for v in ap.core.estimator.estimate().position_m)
     # AND a resend of it is a repeat; the next finite frame flies as before
     ap._on_frames([bad])
     assert ap.repeated_frames == 1
     (after,) = frames(1)
     ap._on_frames([after])
     assert sent[-1][0] == after.time_usec
-    assert ap.estimator.estimate().time_s == pytest.approx(after.imu.time_s)
+    assert ap.core.estimator.estimate().time_s == pytest.approx(after.imu.time_s)
 
 
 def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatch):
@@ -167,7 +167,7 @@ def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatc
 
     def boom(*_):
         raise RuntimeError("a bug")
-    monkeypatch.setattr(ap, "_estimate_frame", boom)
+    monkeypatch.setattr(ap.core, "estimate", boom)
     # WHEN handling a frame raises (the loop's try/except around _on_frames hands it on)
     try:
         ap._on_frames([second])
@@ -176,34 +176,34 @@ def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatc
     # THEN the frame is answered with the last command, counted and said
     assert sent[-1] == (second.time_usec, sent[0][1])
     assert ap.frame_errors == 1
-    assert any("Internal error #1 on a sensor frame" in t for _, t in ap.commander.status)
+    assert any("Internal error #1 on a sensor frame" in t for _, t in ap.core.commander.status)
 
 
 def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     ap, frames, sent = rig
     for frame in frames(250):
         ap._on_frames([frame])
-    t = ap.estimator.estimate().time_s
+    t = ap.core.estimator.estimate().time_s
     # GIVEN an armed vehicle taking off (spooled up, still on the ground)
-    assert ap.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [math.nan] * 6,
+    assert ap.core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [math.nan] * 6,
                                        t) == M.MAV_RESULT_ACCEPTED
-    assert ap.commander.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 7, t) == \
+    assert ap.core.commander.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 7, t) == \
         M.MAV_RESULT_ACCEPTED
     t_climb = t + 0.1       # spooled up (the reference starts to climb), on the ground
-    here = ap.estimator.estimate()
+    here = ap.core.estimator.estimate()
     away = dataclasses.replace(here, position_m=(here.position_m[0] + 0.3,
                                                  *here.position_m[1:]))
     torques = {}
     for name, est in (("here", here), ("away", away)):
-        ap._control(t_climb, est)
-        torques[name] = ap._last_mix.wrench_achieved.tolist()
+        ap.core._rotor_command(t_climb, est)
+        torques[name] = ap.core._last_mix.wrench_achieved.tolist()
     # THEN 0.3 m off its reference it asks for the same torques as on it: no tilt
     assert torques["here"] is not None
-    assert ap.commander.on_ground and not ap.commander.motors_idle(t_climb)
+    assert ap.core.commander.on_ground and not ap.core.commander.motors_idle(t_climb)
     assert torques["away"] == pytest.approx(torques["here"], abs=1e-12)
     # AND once airborne the same error is fed back (a roll/pitch torque appears)
-    ap.commander.on_ground = False
-    ap._control(t_climb, here)
-    airborne_here = ap._last_mix.wrench_achieved.tolist()
-    ap._control(t_climb, away)
-    assert abs(ap._last_mix.wrench_achieved.tolist()[2] - airborne_here[2]) > 1e-3
+    ap.core.commander.on_ground = False
+    ap.core._rotor_command(t_climb, here)
+    airborne_here = ap.core._last_mix.wrench_achieved.tolist()
+    ap.core._rotor_command(t_climb, away)
+    assert abs(ap.core._last_mix.wrench_achieved.tolist()[2] - airborne_here[2]) > 1e-3

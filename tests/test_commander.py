@@ -19,10 +19,16 @@ def estimate(t=0.0, z=0.0, vz=0.0, healthy=True):
                          (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), healthy)
 
 
+def step(c, t, est, thrust_share=None, streaming=True):
+    """One frame as the flight core runs it: the reference advanced once, then the
+    commander's update (streaming: offboard setpoints keep coming)."""
+    c.update(t, est, c.nav.advance(t), thrust_share, streaming)
+
+
 def commander(healthy=True):
     c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None)
-    c.origin = (47.397742, 8.545594, 488.0)
-    c.update(0.0, estimate(healthy=healthy))
+    c.set_origin((47.397742, 8.545594, 488.0))
+    step(c, 0.0, estimate(healthy=healthy))
     return c
 
 
@@ -46,7 +52,7 @@ def test_arming_is_refused_until_the_estimate_is_healthy():
         M.MAV_RESULT_TEMPORARILY_REJECTED
     assert not c.armed
     assert "not healthy" in c.status[-1][1]
-    c.update(0.1, estimate(0.1))
+    step(c, 0.1, estimate(0.1))
     assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.1) == \
         M.MAV_RESULT_ACCEPTED
     assert c.armed and c.home_set
@@ -62,7 +68,7 @@ def test_unknown_command_is_unsupported_and_changes_nothing():
 def test_disarm_in_the_air_is_denied_unless_forced():
     c = commander()
     c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
-    c.update(1.0, estimate(1.0, z=2.0))          # airborne
+    step(c, 1.0, estimate(1.0, z=2.0))          # airborne
     assert not c.on_ground
     assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(0), 1.0) == \
         M.MAV_RESULT_DENIED
@@ -99,24 +105,24 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
         M.MAV_RESULT_ACCEPTED
     assert not c.motors_idle(0.0)
     assert c.landed_state == M.MAV_LANDED_STATE_ON_GROUND
-    ref = c.nav.flat(60.0)
+    ref = c.nav.peek(60.0)
     assert ref.position_m[2] == pytest.approx(3.0)
     # THEN, flying the reference, it is airborne, taking off; at the height the takeoff
     # is done and the mode is Hold (PX4's AUTO.LOITER), the reference unchanged
-    c.update(1.5, estimate(1.5, z=1.0))
+    step(c, 1.5, estimate(1.5, z=1.0))
     assert not c.on_ground and c.landed_state == M.MAV_LANDED_STATE_TAKEOFF
-    c.update(30.0, estimate(30.0, z=3.0))
+    step(c, 30.0, estimate(30.0, z=3.0))
     assert c.mode is FlightMode.AUTO_LOITER and c.landed_state == M.MAV_LANDED_STATE_IN_AIR
     assert "Takeoff done" in c.status[-1][1]
-    assert c.nav.flat(60.0).position_m[2] == pytest.approx(3.0)
+    assert c.nav.peek(60.0).position_m[2] == pytest.approx(3.0)
     # AND landing and stillness disarm it
     assert c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 30.0) == M.MAV_RESULT_ACCEPTED
     assert c.landed_state == M.MAV_LANDED_STATE_LANDING
-    t_ground = 30.0 + next(t for t in range(1, 60) if c.nav.flat(30.0 + t).position_m[2] <= 1e-3)
+    t_ground = 30.0 + next(t for t in range(1, 60) if c.nav.peek(30.0 + t).position_m[2] <= 1e-3)
     landed_at = disarmed_at = None
     for k in range(5 * FRAME_HZ):               # still on the ground, at the loop's 250 Hz
         t = t_ground + k / FRAME_HZ
-        c.update(t, estimate(t, z=0.02))
+        step(c, t, estimate(t, z=0.02))
         if c.on_ground and landed_at is None:
             landed_at = t
             assert c.armed
@@ -137,9 +143,9 @@ def _landing_commander():
     c = commander()
     c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
     c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 7, 0.0)
-    c.update(20.0, estimate(20.0, z=2.5))
+    step(c, 20.0, estimate(20.0, z=2.5))
     c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 20.0)
-    return c, 20.0 + next(t for t in range(1, 60) if c.nav.flat(20.0 + t).position_m[2] <= 1e-3)
+    return c, 20.0 + next(t for t in range(1, 60) if c.nav.peek(20.0 + t).position_m[2] <= 1e-3)
 
 
 @pytest.mark.parametrize("thrust_share, lands", [(0.05, True), (0.29, True), (0.5, False),
@@ -152,7 +158,7 @@ def test_a_landing_whose_height_estimate_is_off_is_told_by_low_thrust(thrust_sha
     landed_at = None
     for k in range(4 * FRAME_HZ):
         t = t_ground + k / FRAME_HZ
-        c.update(t, estimate(t, z=0.8), thrust_share)
+        step(c, t, estimate(t, z=0.8), thrust_share)
         if c.on_ground and landed_at is None:
             landed_at = t
     # THEN with the thrust below 0.3 of hover (PX4's LNDMC_LOW_T_THR) it is landed
@@ -177,9 +183,9 @@ def test_landing_is_detected_through_gps_velocity_noise():
     c = commander()
     c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
     c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 7, 0.0)
-    c.update(20.0, estimate(20.0, z=2.5))
+    step(c, 20.0, estimate(20.0, z=2.5))
     c.handle_command(M.MAV_CMD_NAV_LAND, [NAN] * 7, 20.0)
-    t_ground = 20.0 + next(t for t in range(1, 60) if c.nav.flat(20.0 + t).position_m[2] <= 1e-3)
+    t_ground = 20.0 + next(t for t in range(1, 60) if c.nav.peek(20.0 + t).position_m[2] <= 1e-3)
     # WHEN it sits there, sampled at 250 Hz
     landed_at = None
     for k in range(int(5 * 250)):
@@ -187,7 +193,7 @@ def test_landing_is_detected_through_gps_velocity_noise():
         noisy = StateEstimate(t, (0.0, 0.0, rng.gauss(0, 0.05)),
                               tuple(rng.gauss(0, 0.1) for _ in range(3)), (1.0, 0.0, 0.0, 0.0),
                               (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
-        c.update(t, noisy)
+        step(c, t, noisy)
         if c.on_ground and landed_at is None:
             landed_at = t
     # THEN it is on the ground within ~2 s (filter settling + LANDED_TIME_S), then disarms
@@ -205,7 +211,7 @@ def airborne(c, t=30.0, z=3.0):
     """Arm, take off to `z` above home and be there at `t` (the estimate says so)."""
     c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
     c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [488.0 + z], 0.0)
-    c.update(t, estimate_at(t, (0.0, 0.0, z)))
+    step(c, t, estimate_at(t, (0.0, 0.0, z)))
     assert not c.on_ground
 
 
@@ -225,8 +231,8 @@ def test_altitude_hold_keeps_the_height_and_leaves_the_horizontal_position_free(
                             [M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, 0, NAN, NAN, NAN, NAN],
                             30.0) == M.MAV_RESULT_ACCEPTED
     assert c.mode is FlightMode.ALTCTL and c.mode.custom_mode == 2 << 16
-    c.update(40.0, estimate_at(40.0, (4.0, 1.0, 2.8)))
-    ref = c.nav.flat(40.0)
+    step(c, 40.0, estimate_at(40.0, (4.0, 1.0, 2.8)))
+    ref = c.nav.peek(40.0)
     # THEN the reference is where the vehicle is horizontally (nothing pulls it back)
     # and at the held height
     assert ref.position_m[:2] == pytest.approx([4.0, 1.0])
@@ -250,14 +256,13 @@ def test_offboard_needs_streaming_setpoints_follows_them_and_falls_back_on_loss(
     while t < 50.0:
         t += 0.5
         c.offboard_setpoint(position_setpoint(t, 5.0, 0.0, 3.0), t)
-        c.update(t, estimate_at(t, tuple(c.nav.flat(t).position_m)))
+        step(c, t, estimate_at(t, tuple(c.nav.peek(t).position_m)))
     # THEN the reference went to the setpoint
-    assert c.nav.flat(t).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)
+    assert c.nav.peek(t).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)
     assert c.mode is FlightMode.OFFBOARD
     # AND WHEN the setpoints stop (the caller times COM_OF_LOSS_T on the wall clock, a
     # link's liveness), position hold, with a reason
-    c.setpoints_streaming = False
-    c.update(t + 1.1, estimate_at(t + 1.1, (5.0, 0.0, 3.0)))
+    step(c, t + 1.1, estimate_at(t + 1.1, (5.0, 0.0, 3.0)), streaming=False)
     assert c.mode is FlightMode.POSCTL
     assert "Offboard setpoints lost" in " ".join(text for _, text in c.status)
-    assert c.nav.flat(t + 10.0).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)
+    assert c.nav.peek(t + 10.0).position_m == pytest.approx([5.0, 0.0, 3.0], abs=0.01)

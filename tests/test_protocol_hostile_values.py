@@ -166,7 +166,7 @@ def test_a_handler_that_raises_is_answered_failed_and_the_loop_goes_on(monkeypat
     try:
         def boom(*_):
             raise RuntimeError("a bug")
-        monkeypatch.setattr(ap.commander, "handle_command", boom)
+        monkeypatch.setattr(ap.core.commander, "handle_command", boom)
         gcs = encoder(GCS_SYSID, GCS_COMPID)
         messages = [gcs.command_long_encode(1, 1, M.MAV_CMD_NAV_LAND, 0, *[0.0] * 7),
                     gcs.command_long_encode(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
@@ -177,14 +177,14 @@ def test_a_handler_that_raises_is_answered_failed_and_the_loop_goes_on(monkeypat
         replies = []
         monkeypatch.setattr(ap.gcs, "reply", lambda link, msg: replies.append(msg))
         # WHEN both arrive
-        ap._serve_gcs(0.0)
+        ap.service.serve(0.0)
         # THEN the first is answered FAILED, the second is still served, the error counted
         acks = [(r.command, r.result) for r in replies if r.get_type() == "COMMAND_ACK"]
         assert acks == [(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_FAILED),
                         (M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED)]
-        assert ap.handler_errors == 1
+        assert ap.service.handler_errors == 1
         assert any("Internal error #1 on COMMAND_LONG" in text
-                   for _, text in ap.commander.status)
+                   for _, text in ap.core.status)
     finally:
         ap.close()
 
@@ -195,9 +195,9 @@ def _armed_commander():
     from autopilot.messages import StateEstimate
     from autopilot.navigator import Navigator, NavigatorSettings
     c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None)
-    c.origin = (47.397742, 8.545594, 488.0)
+    c.set_origin((47.397742, 8.545594, 488.0))
     c.update(0.0, StateEstimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0),
-                                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True))
+                                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True), None)
     assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [math.nan] * 6, 0.0) == \
         M.MAV_RESULT_ACCEPTED
     return c
@@ -212,7 +212,7 @@ def test_a_takeoff_height_is_kept_inside_what_the_vehicle_may_fly(param7, expect
     c = _armed_commander()
     assert c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [math.nan] * 6 + [param7], 0.0) == \
         M.MAV_RESULT_ACCEPTED
-    assert c.nav.flat(600.0).position_m[2] == pytest.approx(expected_height_m)
+    assert c.nav.peek(600.0).position_m[2] == pytest.approx(expected_height_m)
 
 
 @pytest.mark.parametrize("param7", [488.0 + 100.5, 3.4e38, math.inf, -math.inf])

@@ -12,42 +12,19 @@ from __future__ import annotations
 import math
 import socket
 import time
-from dataclasses import dataclass
 
-from autopilot.links.mavlink import LOOPBACK_HOSTS, encoder, mavlink
-from autopilot.messages import BaroSample, BatterySample, GpsFix, ImuSample, MagSample
+from autopilot.links.mavlink import AUTOPILOT_COMPONENT_ID, LOOPBACK_HOSTS, mavlink
+from autopilot.messages import (BaroSample, BatterySample, GpsFix, ImuSample, MagSample,
+                                 SensorFrame)
 from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
+from hilwire import BATTERY_STATUS, HIL_GPS, HIL_SENSOR, Decoder, Encoder
 
-__all__ = ["SimFrame", "SimDecoder", "SimLink", "parse_sim_url", "battery_voltage_v"]
+__all__ = ["SimDecoder", "SimLink", "parse_sim_url", "battery_voltage_v"]
 
 _ACCEL_BITS = 0x7
 _MAG_BITS = 0x1C0
 _BARO_BITS = 0x200 | 0x800  # abs_pressure and pressure_alt
-_MSG_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
-_MSG_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
-_MSG_TRUTH = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-_MSG_BATTERY = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
 _UINT16_MAX = 65535
-
-
-@dataclass(frozen=True)
-class SimFrame:
-    """One sensor frame: everything the simulator sent for `time_usec`.
-
-    received_ns: perf_counter_ns() when its datagram was read, before decoding.
-    imu None: HIL_SENSOR carried a NaN or an infinity in a field it says is updated; the
-    frame keeps its time (so that it can be answered) and carries no sample at all.
-    battery: the frame's BATTERY_STATUS, if it carried one (the simulator sends it at
-    its own rate, 10 Hz by default), stamped with the frame's time.
-    """
-
-    time_usec: int
-    received_ns: int
-    imu: ImuSample | None     # None: the frame's sensor values were not finite (refused)
-    mag: MagSample | None
-    baro: BaroSample | None
-    gps: GpsFix | None
-    battery: BatterySample | None = None
 
 
 def parse_sim_url(url: str) -> tuple[str, int]:
@@ -110,8 +87,8 @@ class SimLink:
         self.address = parse_sim_url(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if self.address[0] in LOOPBACK_HOSTS else "0.0.0.0", 0))
-        self.mav = encoder(system_id)
-        self.decoder = SimDecoder(self.mav)
+        self.wire = Encoder(system_id, AUTOPILOT_COMPONENT_ID)
+        self.decoder = SimDecoder()
 
     @property
     def malformed(self) -> int:
@@ -121,24 +98,22 @@ class SimLink:
     def close(self) -> None:
         self.sock.close()
 
-    def send(self, msg) -> None:
+    def _send(self, datagram: bytes) -> None:
         try:
-            self.sock.sendto(msg.pack(self.mav), self.address)
+            self.sock.sendto(datagram, self.address)
         except OSError:
             pass  # the simulator is not up yet (ICMP refused); lockstep resends
 
     def send_heartbeat(self) -> None:
-        self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR,
-                                            mavlink.MAV_AUTOPILOT_PX4, 0, 0,
-                                            mavlink.MAV_STATE_ACTIVE))
+        self._send(self.wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                       0, 0, mavlink.MAV_STATE_ACTIVE))
 
-    def send_actuators(self, time_usec: int, commands: list[float], armed: bool) -> None:
-        """Rotor commands in [0, 1] for the frame `time_usec` answers."""
-        self.send(self.mav.hil_actuator_controls_encode(
-            time_usec, commands + [0.0] * (16 - len(commands)),
-            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0))
+    def send_actuators(self, time_usec: int, commands, armed: bool) -> None:
+        """Rotor commands in [0, 1] for the frame `time_usec` answers (one datagram)."""
+        self._send(self.wire.hil_actuator_controls(
+            time_usec, commands, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0))
 
-    def receive(self, timeout_s: float) -> list[SimFrame]:
+    def receive(self, timeout_s: float) -> list[SensorFrame]:
         """Frames that arrived; waits up to `timeout_s` for the first datagram."""
         frames = []
         sock = self.sock
@@ -159,48 +134,36 @@ class SimLink:
 
 
 class SimDecoder:
-    """HIL datagrams -> SimFrame, no I/O: what SimLink reads, and what an in-process
-    harness feeds the estimator with."""
+    """HIL datagrams -> SensorFrame, no I/O: what SimLink reads, and what an in-process
+    harness feeds the estimator with. Framing, checksums and fields are hilwire's (the
+    simulator packs with the same codec); ground truth (HIL_STATE_QUATERNION) and any
+    other message are skipped by their header, unchecked and undecoded."""
 
-    def __init__(self, mav=None):
-        self.mav = mav or encoder(0)
-        self.malformed = 0      # datagrams (or their tails) that did not decode
+    def __init__(self):
+        self.wire = Decoder(accept=(HIL_SENSOR, HIL_GPS, BATTERY_STATUS))
         self.non_finite = 0     # sensor frames refused for a NaN or infinite value
         self._pending_gps: GpsFix | None = None
         self._pending_battery: tuple | None = None
 
-    def decode(self, data: bytes, received_ns: int = 0) -> SimFrame | None:
+    @property
+    def malformed(self) -> int:
+        """Packets (or datagram tails) refused: framing, checksum, signed, unknown flags."""
+        return self.wire.refused
+
+    def decode(self, data: bytes, received_ns: int = 0) -> SensorFrame | None:
         """The frame a datagram closes, if any (a datagram may hold several messages)."""
         frame = None
-        offset, size = 0, len(data)
-        while offset < size:
-            if data[offset] != 0xFD or offset + 10 > size:
-                self.malformed += 1  # not MAVLink 2 framing: drop the rest
-                return frame
-            end = offset + 12 + data[offset + 1] + (13 if data[offset + 2] & 1 else 0)
-            # Ground truth is not for the autopilot: skip it by the header's message id
-            # (bytes 7..9) without paying for a decode.
-            if not (data[offset + 7] == _MSG_TRUTH and not data[offset + 8]
-                    and not data[offset + 9]):
-                frame = self._message(data[offset:end], received_ns) or frame
-            offset = end
+        for mid, m in self.wire.parse(data):
+            if mid == HIL_SENSOR:
+                frame = self._frame(m, received_ns)
+            elif mid == HIL_GPS:
+                self._pending_gps = _gps(m, m.time_usec * 1e-6)
+            elif mid == BATTERY_STATUS:
+                self._pending_battery = _battery(m)
         return frame
 
-    def _message(self, packet: bytes, received_ns: int) -> SimFrame | None:
-        try:
-            m = self.mav.decode(bytearray(packet))
-        except Exception:  # pymavlink raises MAVError or struct errors on junk
-            self.malformed += 1
-            return None
-        mid = m.get_msgId()
-        if mid == _MSG_GPS:
-            self._pending_gps = _gps(m, m.time_usec * 1e-6)
-            return None
-        if mid == _MSG_BATTERY:
-            self._pending_battery = _battery(m)
-            return None
-        if mid != _MSG_SENSOR:
-            return None
+    def _frame(self, m, received_ns: int) -> SensorFrame:
+        """HIL_SENSOR closes the frame: the GPS fix and battery reading before it join."""
         t = m.time_usec * 1e-6
         bits = m.fields_updated
         gps, self._pending_gps = self._pending_gps, None
@@ -211,8 +174,8 @@ class SimDecoder:
         if not _finite(m, bits):
             # A NaN never reaches the estimator: the whole frame's samples are refused
             self.non_finite += 1
-            return SimFrame(m.time_usec, received_ns, None, None, None, None, None)
-        return SimFrame(
+            return SensorFrame(m.time_usec, received_ns, None, None, None, None, None)
+        return SensorFrame(
             m.time_usec, received_ns, _imu(m, t),
             MagSample(t, frd_to_flu((m.xmag, m.ymag, m.zmag))) if bits & _MAG_BITS else None,
             BaroSample(t, m.pressure_alt, m.abs_pressure) if bits & _BARO_BITS else None,

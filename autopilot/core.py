@@ -1,0 +1,247 @@
+# core.py - the flight core: a sensor frame in, a rotor command and a snapshot out (no I/O)
+"""Everything that flies, as one pure object: estimator -> commander -> navigator (the
+reference, evaluated once per frame: the one call that moves a mission's clock) ->
+flatness setpoint -> LQR -> inverse mixer. No sockets, no clock of its own: the
+simulated time comes with each frame, and the wall clock (offboard setpoint liveness,
+a link's judgement) is passed in as data, so a lockstep flight is the same whatever
+the wall clock does.
+
+The process (``autopilot.app``), ``experiments.sensor_flight`` and the benchmarks all
+fly this object, so an in-process figure is the same code without the sockets.
+
+Inputs between frames (commands, offboard setpoints, a new mission, parameters) are
+method calls; each answers with its result. What the core has to say (status texts)
+waits in ``status`` for the caller to send.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from autopilot import parameters
+from autopilot.commander import Commander
+from autopilot.config import ConfigError
+from autopilot.control.config import ControllerConfig
+from autopilot.control.flatness import setpoint_from_flat
+from autopilot.control.law import design_controller
+from autopilot.control.lqr import UnstableLoopError
+from autopilot.estimation.select import EstimatorConfig, make_estimator
+from autopilot.links.mavlink import mavlink
+from autopilot.messages import SensorFrame, Snapshot, StateEstimate
+from autopilot.mission.executor import MissionExecutor
+from autopilot.modes import FlightMode
+from autopilot.navigator import Navigator
+from autopilot.vehicle.mixer import InverseMixer
+from autopilot.vehicle.params import VehicleParams
+
+__all__ = ["FlightCore"]
+
+_OFF = (0.0, 0.0, 0.0, 0.0)
+
+
+class FlightCore:
+    """One vehicle's flight software without its links.
+
+    Per frame: ``estimate(frame)`` for every new frame, ``control(frame, wall_s)`` on
+    the newest (``step`` does both); ``snapshot()`` says what happened.
+    """
+
+    def __init__(self, vehicle: VehicleParams, controller: ControllerConfig,
+                 estimator: EstimatorConfig, values: Mapping[str, float]):
+        self.vehicle = vehicle
+        self.controller_cfg = controller
+        self.controller, self.design = design_controller(vehicle, controller)
+        self.mixer = InverseMixer(vehicle)
+        self.estimator = make_estimator(estimator, vehicle.gravity_m_s2)
+        self._values = dict(values)
+        self.nav = Navigator(parameters.navigator_settings(values))
+        self.commander = Commander(self.nav, self._make_executor, self.estimator.name,
+                                   parameters.commander_settings(values))
+        self.status = self.commander.status      # (MAV_SEVERITY, text) to send
+        self.armed_cycles = 0
+        self.saturated_cycles = 0
+        self.command: tuple[float, ...] = _OFF   # the last rotor command [0..1 of max]
+        self.saturated = False                   # the mixer desaturated it
+        # Commands are shares of the maximum speed the simulator was started with.
+        self._k_omega = 1.0 / vehicle.rotor_speed_max_rad_s
+        self._idle = (vehicle.rotor_speed_min_rad_s * self._k_omega,) * 4
+        self._last_mix = None                    # the mixer's last MixResult
+        self._estimate = None
+        self._reference = None
+        self._gps = None
+        self._battery = None
+        self._reached: tuple = ()
+        self._mission_complete = False           # the last mission flown ran to its end
+        self._setpoint_wall_s = -math.inf        # when the last offboard setpoint came
+
+    def _make_executor(self, items, origin, home_m):
+        return MissionExecutor(items, origin, home_m, parameters.mission_defaults(self._values))
+
+    @property
+    def time_s(self) -> float:
+        """The simulated time of the newest estimate [s] (0 before the first frame)."""
+        return self._estimate.time_s if self._estimate is not None else 0.0
+
+    # -- per frame ---------------------------------------------------------------------
+    def step(self, frame: SensorFrame, wall_s: float) -> tuple[float, ...]:
+        """Estimate on `frame`, then control on it; the rotor command [0..1 of max]."""
+        self.estimate(frame)
+        return self.control(frame, wall_s)
+
+    def estimate(self, frame: SensorFrame) -> None:
+        """Feed the frame's samples to the estimator, in their order (every frame)."""
+        est = self.estimator
+        est.predict(frame.imu)
+        if frame.gps is not None:
+            est.update_gps(frame.gps)
+            self._gps = frame.gps
+        if frame.battery is not None:
+            self._battery = frame.battery
+        if frame.baro is not None:
+            est.update_baro(frame.baro)
+        if frame.mag is not None:
+            est.update_mag(frame.mag)
+
+    def control(self, frame: SensorFrame, wall_s: float,
+                flown_on: StateEstimate | None = None) -> tuple[float, ...]:
+        """Commander, reference, LQR and mixer on the newest estimate.
+
+        wall_s: the wall clock [s] now (monotonic), for offboard setpoint liveness.
+        flown_on: a state to fly on instead of the estimator's (experiments that fly the
+        estimator open loop give the true state: commander, navigator and LQR then see
+        it); None: the estimate."""
+        t = frame.imu.time_s
+        estimate = self.estimator.estimate() if flown_on is None else flown_on
+        self._estimate = estimate
+        cmd = self.commander
+        if cmd.origin is None and self.estimator.origin is not None:
+            cmd.set_origin(self.estimator.origin)
+        mix = self._last_mix
+        streaming = wall_s - self._setpoint_wall_s <= cmd.settings.offboard_loss_s
+        cmd.update(t, estimate, self._reference,
+                   None if mix is None else
+                   float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming)
+        self.command = self._rotor_command(t, estimate)
+        self._mission_events(t)
+        return self.command
+
+    def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
+        cmd = self.commander
+        self.saturated = False
+        if not cmd.armed:
+            self._reference = None
+            return _OFF
+        self.armed_cycles += 1
+        ref = self._reference = self.nav.advance(t)
+        if ref is None or cmd.motors_idle(t):
+            return self._idle
+        ff = self.controller_cfg
+        sp = setpoint_from_flat(ref, self.vehicle, time_s=t,
+                                attitude_ff=ff.attitude_feedforward,
+                                thrust_ff=ff.thrust_feedforward)
+        x = estimate.state_vector()
+        if cmd.on_ground:
+            # Spooled up but not yet airborne: horizontal position and velocity are not
+            # fed back, as PX4 does until lift-off. The ground holds the vehicle, and a
+            # horizontal error there only tilts it over its legs (0.3 m tipped one over).
+            x[0:2], x[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
+        mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp))
+        if mixed.saturated:
+            self.saturated_cycles += 1
+            self.saturated = True
+        k = self._k_omega
+        return tuple(w * k for w in mixed.omega_rad_s.tolist())
+
+    def _mission_events(self, t: float) -> None:
+        """Items reached this frame; a finished mission that does not land is Hold."""
+        mission = self.nav.mission
+        if mission is None:
+            self._reached = ()
+            return
+        self._reached = tuple(mission.pop_reached())
+        self._mission_complete = mission.finished
+        if mission.finished and not mission.ends_on_ground \
+                and self.commander.mode is FlightMode.AUTO_MISSION:
+            self.commander.set_mode(FlightMode.AUTO_LOITER, t)
+
+    def snapshot(self) -> Snapshot:
+        cmd, est, t = self.commander, self.estimator, self.time_s
+        mission = self.nav.mission
+        state, mode = self._mission_status()
+        return Snapshot(
+            t, self._estimate, self._reference, cmd.armed, cmd.armable, cmd.mode,
+            cmd.landed_state, cmd.home_set, self.nav.home_m, est.origin,
+            est.sensor_health(t) if self._estimate is not None else None, self._gps,
+            self._battery, sum(self.command) / 4.0,
+            None if mission is None else mission.current_seq, self._reached, state, mode,
+            self.saturated, self.saturated_cycles / self.armed_cycles if self.armed_cycles else 0.0)
+
+    def _mission_status(self) -> tuple[int, int]:
+        """MISSION_CURRENT's (mission_state, mission_mode)."""
+        mission, cmd = self.nav.mission, self.commander
+        if mission is not None:
+            state = mavlink.MISSION_STATE_COMPLETE if mission.finished else \
+                mavlink.MISSION_STATE_ACTIVE
+        elif not cmd.mission_items:
+            state = mavlink.MISSION_STATE_NO_MISSION
+        else:  # a finished mission stays COMPLETE after the switch to Hold, until replaced
+            state = mavlink.MISSION_STATE_COMPLETE if self._mission_complete else \
+                mavlink.MISSION_STATE_NOT_STARTED
+        if not cmd.mission_items:
+            return state, 0                          # mode unknown: no mission
+        return state, 1 if cmd.mode is FlightMode.AUTO_MISSION else 2  # 2: not in mission mode
+
+    # -- between frames ------------------------------------------------------------------
+    def handle_command(self, command: int, params: list[float]) -> int:
+        """A flight command (arm, takeoff, modes, ...): its MAV_RESULT."""
+        return self.commander.handle_command(command, params, self.time_s)
+
+    def offboard_setpoint(self, setpoint, wall_s: float) -> None:
+        """A parsed offboard setpoint, received at `wall_s` [s, wall clock]."""
+        self._setpoint_wall_s = wall_s
+        self.commander.offboard_setpoint(setpoint, self.time_s)
+
+    def replace_mission(self, items: tuple, current_seq: int) -> None:
+        """A new mission was uploaded: it replaces the old, in flight from `current_seq`."""
+        self.commander.set_mission(items)
+        self._mission_complete = False
+        self._restart_mission(current_seq)
+
+    def set_current_item(self, seq: int) -> None:
+        """MISSION_SET_CURRENT: a mission in flight goes on from item `seq`."""
+        self._restart_mission(seq)
+
+    def _restart_mission(self, seq: int) -> None:
+        if self.nav.mission is not None and self.commander.armed \
+                and self.commander.mission_items:
+            self.nav.restart_mission(self.time_s, seq)
+
+    def apply_parameter(self, name: str, values: Mapping[str, float]) -> str | None:
+        """Put `values` (with `name` changed) in force, or say why not (then nothing
+        changes). Q, R and the idle speed rebuild the controller or mixer; a "reboot"
+        parameter is checked the same way (a rate or rotor limit the vehicle cannot fly
+        with would stop the next start) but takes effect only then."""
+        try:
+            vehicle = parameters.vehicle_params(self.vehicle, values)
+            controller_cfg = parameters.controller_config(self.controller_cfg, values)
+            design = design_controller(vehicle, controller_cfg) \
+                if name.startswith("LQR_") else None
+        except UnstableLoopError:
+            return "loop would be unstable"
+        except ConfigError:
+            return f"{values[name]:g} cannot fly (rotor limits)"
+        except (ArithmeticError, ValueError):   # numpy's LinAlgError is a ValueError
+            return "no LQR design for it"   # Riccati not solvable or not accurate
+        if parameters.spec(name).applies == "reboot":
+            return None
+        if design is not None:
+            self.controller, self.design = design
+            self.controller_cfg = controller_cfg
+        if vehicle != self.vehicle:
+            self.vehicle = vehicle
+            self.mixer = InverseMixer(vehicle)
+            self._idle = (vehicle.rotor_speed_min_rad_s * self._k_omega,) * 4
+        self._values = dict(values)
+        self.nav.configure(parameters.navigator_settings(values))
+        self.commander.configure(parameters.commander_settings(values))
+        return None
