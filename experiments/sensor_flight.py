@@ -1,16 +1,18 @@
-# sensor_flight.py - the simulator's sensors, the estimator and the LQR in one process
-"""Fly the circle with simulated sensors and an estimator in the loop, without sockets.
+# sensor_flight.py - the simulator and the flight core in one process, no sockets
+"""Fly the circle mission with simulated sensors through the autopilot's flight core.
 
-The same pieces as the two-process stack (``sitl.server.Simulation`` packs each frame's
-HIL messages, ``SimDecoder`` turns them into samples, the estimator and the LQR
-answer) minus UDP, the commander and the mission protocol: a deterministic bench for
-estimator work, a few times faster than lockstep. The vehicle rests on the ground for
-`ground_s` (the estimator initialises), then flies ``reproduce_paper``'s quadpilot
-trajectory (takeoff, line to the circle, `laps` turns) about where it rested.
+The same code as the two-process stack minus UDP: ``sitl.server.Simulation`` packs each
+frame's HIL messages, ``SimDecoder`` turns them into a SensorFrame, and
+``autopilot.core.FlightCore`` (estimator, commander, navigator, mission executor, LQR,
+mixer) answers it. The vehicle rests on the ground for `ground_s` (the estimator
+initialises), then the commander is given the circle mission of ``make run``
+(config/missions/circle.waypoints, its LOITER_TURNS set to `laps`: takeoff, the circle,
+the paper's climb, land), Mission mode and the arm command, as a ground station would;
+the flight ends when the vehicle has landed and disarmed. A deterministic bench for
+estimator and control work, several times faster than lockstep.
 
-Every frame is logged: truth (in the estimator's local frame), estimate, reference, the
-filter's covariance diagonal and the IMU's true biases; `observer(t, sim, estimator)`
-sees each frame too.
+Every frame is logged: truth (in the estimator's local frame), estimate, reference;
+`observer(t, sim, estimator)` sees each frame too.
 
     python -m experiments.sensor_flight --sensors rtk --laps 2
 """
@@ -24,20 +26,27 @@ from typing import Callable
 import numpy as np
 import pymap3d
 
+from autopilot import parameters
+from autopilot.config import CONFIG_DIR
 from autopilot.control.config import load_controller
-from autopilot.control.flatness import setpoint_from_flat
-from autopilot.control.law import design_controller
-from autopilot.estimation.select import EstimatorConfig, load_estimator_config, make_estimator
+from autopilot.core import FlightCore
+from autopilot.estimation.select import EstimatorConfig, load_estimator_config
+from autopilot.links.mavlink import mavlink
 from autopilot.links.sim_link import SimDecoder
+from autopilot.messages import StateEstimate
+from autopilot.mission.items import MissionItem
 from autopilot.vehicle.frames import frd_to_flu, quat_to_euler
-from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import load_vehicle
 from experiments.metrics import rms_by_axis
-from experiments.reproduce_paper import quadpilot_trajectory
+from gcs_scripts.fly_circle import DEFAULT_MISSION, prepare_circle_mission
+from gcs_scripts.upload_mission import load_mission
 from sitl.server import ARMED_FLAG, Simulation
 from sitl.sensors import load_sensor_config
 
-__all__ = ["SensorFlight", "fly_with_sensors"]
+__all__ = ["SensorFlight", "fly_with_sensors", "circle_mission"]
+
+FRAME_S = 0.004            # the simulator's frame [s]
+MAX_FLIGHT_S = 600.0       # a mission that has not landed by then is cut [s, simulated]
 
 
 @dataclass
@@ -51,15 +60,22 @@ class SensorFlight:
     est_position_m: list = field(default_factory=list)
     est_velocity_m_s: list = field(default_factory=list)
     est_quaternion: list = field(default_factory=list)
-    reference_m: list = field(default_factory=list)       # NaN on the ground
+    reference_m: list = field(default_factory=list)       # NaN when none is flown
     armed: list = field(default_factory=list)
     saturated: list = field(default_factory=list)
     circle_from_s: float = math.nan    # start of lap 2 (the steady part)
+    circle_to_s: float = math.nan      # end of the circle
 
     def arrays(self) -> None:
         for k, v in vars(self).items():
             if isinstance(v, list):
                 setattr(self, k, np.asarray(v, dtype=float))
+
+
+def circle_mission(laps: float) -> tuple[MissionItem, ...]:
+    """``make run``'s circle mission with `laps` turns, as the autopilot holds it."""
+    rows = prepare_circle_mission(load_mission(DEFAULT_MISSION), laps).items
+    return tuple(MissionItem.from_mission_item(r) for r in rows)
 
 
 def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
@@ -68,64 +84,50 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
                      observer: Callable | None = None, gps_filter: Callable | None = None):
     """Fly and return (SensorFlight, estimator, simulation).
 
-    control_on_truth: the LQR gets the true state (so every seed flies the same path,
-    the setting for Monte Carlo tests of the estimator alone); default the estimate.
-    duration_s: stop here instead of after the trajectory.
+    control_on_truth: the commander, the navigator and the LQR fly on the true state (so
+    the estimate's error does not move the vehicle: the setting for Monte Carlo tests of
+    the estimator alone); default the estimate. duration_s: stop here instead of once landed and disarmed.
     gps_filter: GpsFix -> GpsFix applied to each fix before the estimator (glitches).
     """
     vehicle = load_vehicle()
-    ctl_cfg = load_controller()
-    controller, _ = design_controller(vehicle, ctl_cfg)
-    mixer = InverseMixer(vehicle)
+    core = FlightCore(vehicle, load_controller(), estimator or load_estimator_config(),
+                      parameters.defaults(CONFIG_DIR))
     sim = Simulation(vehicle, load_sensor_config(profile), seed)
     home = sim.suite.config.home
     decoder = SimDecoder()
-    est = make_estimator(estimator or load_estimator_config(), vehicle.gravity_m_s2)
-    traj, _, t_lap2 = quadpilot_trajectory(laps)
-    end_s = duration_s if duration_s is not None else ground_s + traj.end_time_s + 1.0
-    log = SensorFlight(circle_from_s=ground_s + t_lap2)
-    offset = start = None          # home in the estimator's frame; where it took off
-    k_omega = 1.0 / vehicle.rotor_speed_max_rad_s
-    while sim.frame * 0.004 < end_s - 1e-9:
+    est = core.estimator
+    end_s = duration_s if duration_s is not None else ground_s + MAX_FLIGHT_S
+    log = SensorFlight()
+    offset = None              # home in the estimator's frame
+    flown = False              # the mission was started (armed once)
+    nan3 = (math.nan,) * 3
+    while sim.frame * FRAME_S < end_s - 1e-9:
         frame = None
         for datagram in sim.datagrams():
             frame = decoder.decode(datagram) or frame
-        est.predict(frame.imu)
-        if frame.gps is not None:
-            est.update_gps(gps_filter(frame.gps) if gps_filter else frame.gps)
-        if frame.baro is not None:
-            est.update_baro(frame.baro)
-        if frame.mag is not None:
-            est.update_mag(frame.mag)
-        e = est.estimate()
+        if gps_filter is not None and frame.gps is not None:
+            frame = replace(frame, gps=gps_filter(frame.gps))
         t = frame.imu.time_s
         x = sim.x
+        core.estimate(frame)
         if offset is None and est.origin is not None:
             offset = np.array(pymap3d.geodetic2enu(home.lat_deg, home.lon_deg, home.alt_m,
                                                    *est.origin))
         truth_p = np.asarray(x[0:3]) + (offset if offset is not None else 0.0)
-        ref = (math.nan,) * 3
-        armed = t >= ground_s and e.healthy
-        saturated = False
-        if armed:
-            if start is None:
-                # The reference starts where the controller believes the vehicle is: a
-                # step there would tip it over on the ground (the LQR has no tilt limit).
-                start = truth_p if control_on_truth else np.asarray(e.position_m)
-            flat = traj.flat(t - ground_s)
-            flat = replace(flat, position_m=flat.position_m + start)
-            sp = setpoint_from_flat(flat, vehicle, time_s=t,
-                                    attitude_ff=ctl_cfg.attitude_feedforward,
-                                    thrust_ff=ctl_cfg.thrust_feedforward)
-            state = e.state_vector()
-            if control_on_truth:
-                state = np.array([*truth_p, *x[3:6], *quat_to_euler(x[6:10]), *x[10:13]])
-            mixed = mixer.mix(controller.update(state, sp))
-            saturated = mixed.saturated
-            sim.command([w * k_omega for w in mixed.omega_rad_s.tolist()], ARMED_FLAG)
-            ref = tuple(flat.position_m)
-        else:
-            sim.command([0.0] * 4, 0)
+        truth = None
+        if control_on_truth:
+            e = est.estimate()
+            truth = StateEstimate(t, tuple(truth_p), tuple(x[3:6]), tuple(x[6:10]),
+                                  quat_to_euler(x[6:10]), tuple(x[10:13]), e.healthy)
+        controls = core.control(frame, 0.0, truth)
+        if not flown and t >= ground_s and core.commander.armable:
+            flown = _start_mission(core, laps, log)
+        elif flown and not core.commander.armed and duration_s is None:
+            break
+        sim.command(list(controls), ARMED_FLAG if core.commander.armed else 0)
+        snap = core.snapshot()
+        if truth is None:
+            e = snap.estimate
         log.time_s.append(t)
         log.true_position_m.append(truth_p)
         log.true_velocity_m_s.append(x[3:6])
@@ -133,14 +135,29 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
         log.est_position_m.append(e.position_m)
         log.est_velocity_m_s.append(e.velocity_m_s)
         log.est_quaternion.append(e.quaternion)
-        log.reference_m.append(ref)
-        log.armed.append(armed)
-        log.saturated.append(saturated)
+        log.reference_m.append(nan3 if snap.reference is None
+                               else tuple(snap.reference.position_m))
+        log.armed.append(snap.armed)
+        log.saturated.append(snap.saturated)
         if observer is not None:
             observer(t, sim, est)
         sim.advance()
     log.arrays()
     return log, est, sim
+
+
+def _start_mission(core: FlightCore, laps: int, log: SensorFlight) -> bool:
+    """Upload, Mission mode, arm (PX4's order: the mission starts on arming)."""
+    core.replace_mission(circle_mission(laps), 0)
+    assert core.handle_command(mavlink.MAV_CMD_MISSION_START, [0.0] * 7) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    if core.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0] + [0.0] * 6) != \
+            mavlink.MAV_RESULT_ACCEPTED:
+        return False
+    (circle,) = core.nav.mission.circles
+    log.circle_from_s = circle.lap_start_times_s()[1]
+    log.circle_to_s = circle.end_time_s
+    return True
 
 
 def true_imu_bias_flu(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +168,7 @@ def true_imu_bias_flu(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
 
 def summary(log: SensorFlight) -> dict:
     """Tracking (true - reference) and estimator (estimate - true) RMS, steady part."""
-    steady = log.time_s >= log.circle_from_s
+    steady = (log.time_s >= log.circle_from_s) & (log.time_s <= log.circle_to_s)
     flying = log.armed > 0
     return {
         "tracking_rms_m": rms_by_axis(log.true_position_m[steady] - log.reference_m[steady]),

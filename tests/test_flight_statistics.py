@@ -23,58 +23,58 @@ REL = 1e-3
 
 # python -m experiments.seed_sweep --sensors rtk --seeds 0-11
 PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
- 'tracking_xyz_m': [0.03854, 0.06116, 0.03483, 0.04679, 0.02301, 0.04765, 0.03707, 0.02802,
-                    0.04381, 0.02766, 0.053, 0.03471],
- 'tracking_xyz': {'mean': 0.03969,
-                  'std': 0.01122,
-                  'upper95': 0.04551,
-                  'p95': 0.05667,
-                  'max': 0.06116,
-                  'below_5cm': 10},
- 'tracking_mean_m': {'x': 0.01961, 'y': 0.02168, 'z': 0.02338, 'xyz': 0.03969},
- 'estimator_mean_m': {'x': 0.019, 'y': 0.01635, 'z': 0.02222, 'xyz': 0.03495},
- 'estimator_upper95_m': {'x': 0.02347, 'y': 0.01916, 'z': 0.02817, 'xyz': 0.04079},
- 'estimator_rms_m': {'x': 0.02072, 'y': 0.01715, 'z': 0.02479, 'xyz': 0.03658},
- 'estimator_rms_upper95_m': {'x': 0.0246, 'y': 0.01977, 'z': 0.03124, 'xyz': 0.04278},
- 'estimator_max_m': {'x': 0.03053, 'y': 0.02536, 'z': 0.05091, 'xyz': 0.06355},
- 'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 1},
- 'saturated_mean': 0.004992}
+ 'tracking_xyz_m': [0.03876, 0.06506, 0.0338, 0.05049, 0.02347, 0.04921, 0.03652, 0.02925,
+                    0.04603, 0.02713, 0.05554, 0.03564],
+ 'tracking_xyz': {'mean': 0.04091,
+                  'std': 0.01249,
+                  'upper95': 0.04738,
+                  'p95': 0.05983,
+                  'max': 0.06506,
+                  'below_5cm': 9},
+ 'tracking_mean_m': {'x': 0.01925, 'y': 0.02389, 'z': 0.02343, 'xyz': 0.04091},
+ 'estimator_mean_m': {'x': 0.01867, 'y': 0.01709, 'z': 0.02217, 'xyz': 0.03527},
+ 'estimator_upper95_m': {'x': 0.02305, 'y': 0.01994, 'z': 0.02828, 'xyz': 0.04092},
+ 'estimator_rms_m': {'x': 0.02035, 'y': 0.01788, 'z': 0.02488, 'xyz': 0.03678},
+ 'estimator_rms_upper95_m': {'x': 0.02418, 'y': 0.02053, 'z': 0.03122, 'xyz': 0.04259},
+ 'estimator_max_m': {'x': 0.03212, 'y': 0.02658, 'z': 0.04915, 'xyz': 0.06139},
+ 'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
+ 'saturated_mean': 0.006451}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.5898, 1.881, 0.3738, 0.3624, 0.4102, 0.8972],
- 'tracking_xyz': {'mean': 0.7524,
-                  'std': 0.5889,
-                  'upper95': 1.237,
-                  'p95': 1.635,
-                  'max': 1.881,
+ 'tracking_xyz_m': [0.5811, 1.885, 0.3669, 0.358, 0.409, 0.9055],
+ 'tracking_xyz': {'mean': 0.7509,
+                  'std': 0.5928,
+                  'upper95': 1.239,
+                  'p95': 1.64,
+                  'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4438, 'y': 0.3415, 'z': 0.4176, 'xyz': 0.7524},
- 'estimator_mean_m': {'x': 0.3994, 'y': 0.3097, 'z': 0.4434, 'xyz': 0.7165},
- 'estimator_upper95_m': {'x': 0.5768, 'y': 0.4786, 'z': 0.9204, 'xyz': 1.204},
- 'estimator_rms_m': {'x': 0.4453, 'y': 0.362, 'z': 0.6905, 'xyz': 0.8978},
- 'estimator_rms_upper95_m': {'x': 0.5845, 'y': 0.5076, 'z': 1.161, 'xyz': 1.374},
- 'estimator_max_m': {'x': 0.6669, 'y': 0.6062, 'z': 1.623, 'xyz': 1.857},
- 'seeds_over_stated_accuracy': {'x': 1, 'y': 1, 'z': 1},
- 'saturated_mean': 0.01519}
+ 'tracking_mean_m': {'x': 0.4413, 'y': 0.3442, 'z': 0.4174, 'xyz': 0.7509},
+ 'estimator_mean_m': {'x': 0.4079, 'y': 0.3168, 'z': 0.4326, 'xyz': 0.7223},
+ 'estimator_upper95_m': {'x': 0.5836, 'y': 0.4765, 'z': 0.9018, 'xyz': 1.193},
+ 'estimator_rms_m': {'x': 0.4521, 'y': 0.363, 'z': 0.6769, 'xyz': 0.8913},
+ 'estimator_rms_upper95_m': {'x': 0.586, 'y': 0.5039, 'z': 1.139, 'xyz': 1.353},
+ 'estimator_max_m': {'x': 0.6403, 'y': 0.6132, 'z': 1.594, 'xyz': 1.824},
+ 'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
+ 'saturated_mean': 0.02075}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
 PINNED_PERFECT = {'seeds': [0],
- 'tracking_xyz_m': [0.003351],
- 'tracking_xyz': {'mean': 0.003351,
+ 'tracking_xyz_m': [0.003238],
+ 'tracking_xyz': {'mean': 0.003238,
                   'std': None,
                   'upper95': None,
-                  'p95': 0.003351,
-                  'max': 0.003351,
+                  'p95': 0.003238,
+                  'max': 0.003238,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.001619, 'y': 0.00293, 'z': 0.0001498, 'xyz': 0.003351},
- 'estimator_mean_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'tracking_mean_m': {'x': 0.001729, 'y': 0.00273, 'z': 0.000197, 'xyz': 0.003238},
+ 'estimator_mean_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.00292},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'estimator_rms_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.00292},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.001174, 'y': 0.002116, 'z': 0.0001896, 'xyz': 0.002428},
+ 'estimator_max_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.00292},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 
@@ -156,9 +156,9 @@ def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(fl
     # GIVEN the lap-2 xyz RMS of 12 rtk flights
     d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
     # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
-    # (measured 4.55 cm: 9 % headroom)
+    # (measured 4.74 cm: 5 % headroom)
     assert d["upper95"] < PAPER_CLAIM_M
-    # AND its caveat: not every flight is (10 of 12 under 5 cm, the worst 6.1 cm: pinned)
+    # AND its caveat: not every flight is (9 of 12 under 5 cm, the worst 6.5 cm: pinned)
     assert d["max"] > PAPER_CLAIM_M
 
 
@@ -184,10 +184,10 @@ def test_gps_estimator_error_is_below_the_receivers_stated_accuracy_on_average(f
         d = distribution([r["estimator_rms_m"][axis] for r in flights["gps"]])
         # THEN the README's claim: the pooled RMS (the error's 1 sigma over the seeds) is
         # below the receiver's stated 1 sigma on each axis, and so is the mean (measured
-        # pooled 0.445 / 0.362 / 0.691 m against 0.583 / 0.583 / 0.943 m)
+        # pooled 0.452 / 0.363 / 0.677 m against 0.583 / 0.583 / 0.943 m)
         assert d["rms"] < acc[axis], axis
         assert d["mean"] < acc[axis], axis
-    # AND its caveat: single flights are not (1 of 6 over it on each axis: pinned)
+    # AND its caveat: single flights are not (2, 1, 1 of 6 over it on x, y, z: pinned)
     for axis in ("x", "y", "z"):
         assert max(r["estimator_rms_m"][axis] for r in flights["gps"]) > acc[axis], axis
 
@@ -198,7 +198,7 @@ def test_perfect_lap2_is_pinned_and_14_times_inside_the_papers_claim(flights):
     # GIVEN the perfect-sensor flight (EKF in the loop, no noise)
     (flight,) = flights["perfect"]
     _assert_pinned(pinned([flight]), PINNED_PERFECT)
-    # THEN the README's "more than 14x" margin on the paper's 0.05 m (3.35 mm: 14.9x)
+    # THEN the README's "more than 14x" margin on the paper's 0.05 m (3.24 mm: 15.4x)
     assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 14.0
     # AND no control cycle saturates
     assert flight["saturated_fraction"] == 0.0
