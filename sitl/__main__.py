@@ -1,16 +1,20 @@
 # __main__.py - command line of the simulator: python -m sitl
 """``python -m sitl [--config DIR] [--speed X|--lockstep] [--sensors perfect|rtk|gps]
-[--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T]``
+[--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T] [--stage-times FILE]``
 
 Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
-sensor frames (HIL_GPS, BATTERY_STATUS, HIL_SENSOR, HIL_STATE_QUATERNION:
-docs/mavlink_interface.md, "Simulator link"). The vehicle and its battery come from
+sensor frames, one datagram each (HIL_GPS, BATTERY_STATUS, HIL_SENSOR,
+HIL_STATE_QUATERNION: docs/mavlink_interface.md, "Simulator link"). With
+``--stage-times FILE`` it writes at exit where each frame's time went (dynamics, sensors,
+encode, socket, truth: medians and p99 in microseconds, `sitl.server.StageTimes`). The
+vehicle and its battery come from
 ``DIR/vehicle.toml`` ([paper], [motors], [airframe], [battery]), the sensors from
 ``DIR/sensors.toml``. With
 ``--hold-disarmed-after T`` (lockstep only) the clock stands still from simulated time
 T on while the autopilot is disarmed (see `sitl.server`). Logs go to stderr.
 Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when
-the port is taken or the truth file cannot be created, 2 for a bad command line or config file.
+the port is taken or the truth or stage-times file cannot be created, 2 for a bad command
+line or config file.
 """
 from __future__ import annotations
 
@@ -76,6 +80,10 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                              "on the held frame, and the clock stops again on the frame the "
                              "autopilot disarms on, so a flight with the same seed gives the "
                              "same truth file, byte for byte (default: off)")
+    parser.add_argument("--stage-times", type=Path, metavar="FILE",
+                        help="at exit, write per-stage timings of the frames (dynamics, "
+                             "sensors, encode, socket, truth: median, p99 [us], counts) "
+                             "and the simulator's CPU per frame to this JSON file")
     # Undocumented, for tests: a port instead of 4560 + N (parallel test runs each take a
     # free one), and the wall seconds of autopilot silence before the idle exit.
     parser.add_argument("--port", type=_port, help=argparse.SUPPRESS)
@@ -86,7 +94,8 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                      "the wall clock and cannot be held")
     return ServerOptions(config_dir=a.config, speed=a.speed, sensors=a.sensors, seed=a.seed,
                          instance=a.instance, truth=a.truth, idle_exit_s=a.idle_exit,
-                         port_override=a.port, hold_disarmed_after_s=a.hold_disarmed_after)
+                         port_override=a.port, hold_disarmed_after_s=a.hold_disarmed_after,
+                         stage_times=a.stage_times)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from autopilot.config import CONFIG_DIR, ConfigError, Limits, lookup, number, read_toml, setting
-from autopilot.vehicle.frames import flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotation
+from autopilot.vehicle.frames import quat_enu_flu_to_ned_frd, quat_to_rotation
 from sitl.geodesy import GeodeticTrack, Home
 
 __all__ = [
@@ -323,11 +323,13 @@ class WhiteNoise:
     simulator's state: they make every RK4 step several times slower).
     """
 
-    __slots__ = ("_rng", "_sigmas", "_zeros", "_rows", "_next", "_block")
+    __slots__ = ("_rng", "_sigmas", "_zeros", "_rows", "_next", "_block", "_zero")
 
     def __init__(self, rng: np.random.Generator, sigmas, block: int = 250):
         self._rng = rng
         self._sigmas = np.array([float(s) for s in sigmas])
+        # A plain bool: numpy's any() on every call cost ~3 us (about 3 calls a frame).
+        self._zero = not any(float(s) for s in sigmas)
         self._zeros = [0.0] * len(self._sigmas)
         self._block = block
         self._rows: list[list[float]] = []
@@ -336,11 +338,11 @@ class WhiteNoise:
     @property
     def is_zero(self) -> bool:
         """True when every sigma is zero."""
-        return not self._sigmas.any()
+        return self._zero
 
     def __call__(self) -> list[float]:
         """The next noise vector (a new list, or the shared zeros: do not modify)."""
-        if not self._sigmas.any():
+        if self._zero:
             return self._zeros
         if self._next >= len(self._rows):
             self._rows = (self._rng.standard_normal((self._block, len(self._sigmas)))
@@ -459,19 +461,22 @@ class Imu:
         tuple of 6 floats
             xacc, yacc, zacc [m/s^2] and xgyro, ygyro, zgyro [rad/s], body FRD.
         """
-        ax, ay, az = flu_to_frd(specific_force_flu)
-        gx, gy, gz = flu_to_frd(rates_flu)
-        if self._zero:
-            return ax, ay, az, gx, gy, gz
+        fx, fy, fz = specific_force_flu
+        p, q, r = rates_flu
+        if self._zero:   # FLU -> FRD: y and z change sign
+            return fx, -fy, -fz, p, -q, -r
         b = self._bias
         if self._walking:
             b = self._bias = [bi + wi for bi, wi in zip(b, self._walk())]
-        n = self._white()
-        e = [bi + ni for bi, ni in zip(b, n)]
+        b0, b1, b2, b3, b4, b5 = b
+        n0, n1, n2, n3, n4, n5 = self._white()
+        e0, e1, e2, e3, e4, e5 = b0 + n0, b1 + n1, b2 + n2, b3 + n3, b4 + n4, b5 + n5
         if self._vibrating:
             s = float(rotor_ratio) ** 2
-            e = [ei + s * vi for ei, vi in zip(e, self._vib())]
-        return ax + e[0], ay + e[1], az + e[2], gx + e[3], gy + e[4], gz + e[5]
+            v0, v1, v2, v3, v4, v5 = self._vib()
+            e0, e1, e2 = e0 + s * v0, e1 + s * v1, e2 + s * v2
+            e3, e4, e5 = e3 + s * v3, e4 + s * v4, e5 + s * v5
+        return fx + e0, -fy + e1, -fz + e2, p + e3, -q + e4, -r + e5
 
 
 class Magnetometer:

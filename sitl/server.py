@@ -4,13 +4,16 @@
 Two parts:
 
 - `Simulation` (no I/O): the plant, the motors, the sensors, the battery and the MAVLink
-  encoding of one sensor frame. ``datagrams()`` gives the frame's packed sensor messages
-  (HIL_GPS and BATTERY_STATUS when due, then HIL_SENSOR) and
-  ``truth_datagram()`` its ground truth (sent last, off the critical path), ``command()``
-  takes an HIL_ACTUATOR_CONTROLS, ``advance()`` integrates one frame (4 ms: 4 RK4
-  steps of 1 ms with the command held).
+  encoding of one sensor frame. ``sense()`` samples the frame, ``encode()`` packs it
+  as one datagram: HIL_GPS and BATTERY_STATUS when due, HIL_SENSOR (which closes the
+  sensor part), then the ground truth HIL_STATE_QUATERNION, concatenated
+  (``frame_datagram()`` does both; ``datagrams()`` and ``truth_datagram()`` give the
+  same messages one by one, for in-process callers). ``command()`` takes an
+  HIL_ACTUATOR_CONTROLS, ``advance()`` integrates one frame (4 ms: 4 RK4 steps of 1 ms
+  with the command held).
 - `serve` (the socket): the lockstep loop or the real-time loop, each one readable
-  loop, exactly as docs/mavlink_interface.md pins them.
+  loop, exactly as docs/mavlink_interface.md pins them, one datagram per frame each
+  way; `StageTimes` records where each frame's time goes (``--stage-times``).
 
 Holding the clock while disarmed (lockstep, ``--hold-disarmed-after T``, simulated
 seconds; off by default): from the first frame with ``time_usec >= T`` on, the clock
@@ -29,15 +32,18 @@ each when the hold starts, when an armed answer releases it and when a disarm ho
 it again.
 
 Frame k (from 0) is sampled at ``time_usec = 4000 k`` from the state at that time; its
-answer drives the plant from t_k to t_k+1. Speed: the encoder is one pymavlink
-``MAVLink`` object used with ``msg.pack(mav)`` (never mavutil), datagrams go out with a
-plain ``sendto``, answers are parsed with ``mav.decode`` (~5 us, against ~9 us for
-``parse_buffer``), the state is plain floats, pymap3d runs only at the GPS rate
+answer drives the plant from t_k to t_k+1. Speed: messages are packed and parsed by
+``hilwire`` (the wire format shared with the autopilot, byte-equal to pymavlink's and
+3-5x faster), frames go out with a plain ``sendto``, one datagram per frame (each one
+wakes the autopilot), the state is plain floats, pymap3d runs only at the GPS rate
 (`sitl.geodesy.GeodeticTrack`), and the truth row is written after the frame is sent,
-while the autopilot computes its answer, so it stays off the critical path.
+while the autopilot computes its answer, so it stays off the critical path (the truth
+message rides in the frame's datagram, after HIL_SENSOR: the autopilot skips it by its
+header). pymavlink's dialect gives the constants.
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -53,12 +59,13 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.config import CONFIG_DIR
+from autopilot.cycle_stats import StageTimes
 from autopilot.vehicle.frames import (enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd,
                                       quat_to_rotation)
 from autopilot.vehicle.params import VehicleParams, load_vehicle
+import hilwire
 from sitl.battery import Battery, BatteryConfig, BatteryReading, load_battery_config
-from sitl.dynamics import (GROUND_Z_M, PlantConstants, hover_state, rk4_step,
-                           specific_force_body)
+from sitl.dynamics import PlantConstants, hover_state, rk4_steps, specific_force_body
 from sitl.geodesy import GeodeticTrack, instance_home
 from sitl.motors import MotorModel
 from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
@@ -66,7 +73,7 @@ from sitl.truth import TruthWriter
 
 __all__ = ["ServerOptions", "Stats", "Simulation", "serve", "rotor_command", "BASE_PORT",
            "MAX_INSTANCE", "FRAME_US", "RESEND_TIMEOUT_S", "MOTOR_CUT_S", "IDLE_EXIT_S",
-           "hold_frame_usec"]
+           "hold_frame_usec", "STAGES", "CPU_STAGES"]
 
 log = logging.getLogger("sitl")
 
@@ -83,8 +90,8 @@ ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 IMPACT_MAX_M_S2 = 16 * 9.80665   # a touchdown's spike on the accelerometer, at most [m/s^2]
 # Message classes, compared by identity: cheaper than get_msgId(), and `msg.id` is not
 # the message id for every message (HIL_SENSOR and HIL_GPS have a field named `id`).
-HEARTBEAT = mavlink.MAVLink_heartbeat_message
-ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
+HEARTBEAT = hilwire.Heartbeat             # the decoded messages' types (hilwire fields)
+ACTUATORS = hilwire.HilActuatorControls
 STANDARD_GRAVITY = 9.80665       # for milli-g [m/s^2]
 FRAME_S = FRAME_US * 1e-6        # one sensor frame [s]
 _INT16_MAX, _UINT16_MAX = 32767, 65535
@@ -176,7 +183,7 @@ class Simulation:
         self.omega_max = vehicle.rotor_speed_max_rad_s
         self.suite = SensorSuite(sensors, np.random.default_rng(seed))
         self.track = GeodeticTrack(sensors.home)
-        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=SIM_COMPONENT)
+        self.wire = hilwire.Encoder(system_id, SIM_COMPONENT)
         self.x: list[float] = hover_state()
         self.omega: list[float] = [0.0, 0.0, 0.0, 0.0]
         self.omega_cmd: list[float] = [0.0, 0.0, 0.0, 0.0]
@@ -194,73 +201,101 @@ class Simulation:
         """Simulated time of the current frame [us]."""
         return self.frame * FRAME_US
 
-    def _pack(self, msg) -> bytes:
-        mav = self.mav
-        data = msg.pack(mav)
-        mav.seq = (mav.seq + 1) & 0xFF
-        return data
-
-    def datagrams(self) -> list[bytes]:
-        """The current frame's sensor messages, packed, in order: HIL_GPS (when due),
-        BATTERY_STATUS (when due), HIL_SENSOR. ``truth_datagram`` gives the frame's
-        HIL_STATE_QUATERNION."""
+    def sense(self) -> None:
+        """Sample the current frame's sensors and its ground truth from the state now:
+        what ``encode`` packs (the frame's noise is drawn here, once)."""
         k, x = self.frame, self.x
-        t_us = k * FRAME_US
-        gps_due = self.suite.gps_due(k)
-        track = self.track
+        suite, track = self.suite, self.track
+        gps_due = suite.gps_due(k)
         geo = track.anchor(x[0], x[1], x[2]) if gps_due else track.at(x[0], x[1], x[2])
         self.geodetic = geo
-        out = []
-        self.suite.record_truth(geo, (x[3], x[4], x[5]))  # the GPS reports from the past
-        if gps_due:
-            out.append(self._pack(self._hil_gps(t_us, self.suite.gps_sample(track))))
-        if self.battery_every and k % self.battery_every == 0:
-            out.append(self._pack(self._battery_status(self.battery_reading())))
+        suite.record_truth(geo, (x[3], x[4], x[5]))  # the GPS reports from the past
+        fix = suite.gps_sample(track) if gps_due else None
+        reading = (self.battery_reading()
+                   if self.battery_every and k % self.battery_every == 0 else None)
         w = self.omega
         rotor_ratio = (w[0] + w[1] + w[2] + w[3]) / (4.0 * self.omega_max)
-        force_flu = specific_force_body(x, self.omega, self.consts)
+        force_flu = specific_force_body(x, w, self.consts)
         if self._impact_m_s is not None:
             force_flu = self._with_impact(force_flu)
-        q_flu = (x[6], x[7], x[8], x[9])
         rates_flu = (x[10], x[11], x[12])
+        t_us = k * FRAME_US
         self._truth_inputs = (t_us, geo, force_flu, rates_flu)
-        out.append(self._pack(mavlink.MAVLink_hil_sensor_message(
-            t_us, *self.suite.hil_sensor(k, force_flu, rates_flu, q_flu, geo[2],
-                                        rotor_ratio))))
+        self._sensed = (t_us, fix, reading, suite.hil_sensor(
+            k, force_flu, rates_flu, (x[6], x[7], x[8], x[9]), geo[2], rotor_ratio))
+
+    def _sensor_messages(self) -> list[bytes]:
+        """The sensed frame's messages, packed in order: HIL_GPS (when due),
+        BATTERY_STATUS (when due), HIL_SENSOR (which closes the frame)."""
+        t_us, fix, reading, fields = self._sensed
+        wire, out = self.wire, []
+        if fix is not None:
+            out.append(wire.hil_gps(*self._hil_gps(t_us, fix)))
+        if reading is not None:
+            out.append(wire.battery_status(*self._battery_status(reading)))
+        out.append(wire.hil_sensor(t_us, *fields))
         return out
 
+    def encode(self) -> bytes:
+        """The sensed frame as one datagram: its sensor messages (``datagrams``), then
+        its HIL_STATE_QUATERNION, concatenated. The autopilot's decoder takes the frame
+        at HIL_SENSOR and skips the truth by its header. Pack once per frame (each
+        message takes the next sequence number): a resend sends these bytes again."""
+        out = self._sensor_messages()
+        out.append(self.truth_datagram())
+        return b"".join(out)
+
+    def frame_datagram(self) -> bytes:
+        """``sense`` and ``encode``: the current frame, one datagram (what the server
+        sends)."""
+        self.sense()
+        return self.encode()
+
+    def datagrams(self) -> list[bytes]:
+        """``sense``, then the frame's sensor messages packed one by one (HIL_GPS and
+        BATTERY_STATUS when due, HIL_SENSOR), for in-process callers that feed a
+        decoder message by message. ``truth_datagram`` gives the frame's
+        HIL_STATE_QUATERNION; end to end, the two are the bytes ``frame_datagram`` would
+        have given."""
+        self.sense()
+        return self._sensor_messages()
+
     def truth_datagram(self) -> bytes:
-        """HIL_STATE_QUATERNION of the frame ``datagrams`` last built (ground truth).
+        """HIL_STATE_QUATERNION of the frame last sensed (ground truth), packed."""
+        return self.wire.hil_state_quaternion(*self._hil_state(*self._truth_inputs))
 
-        Sent after HIL_SENSOR: it is for logs only, so packing it waits until the
-        autopilot is already computing its answer.
-        """
-        return self._pack(self._hil_state(*self._truth_inputs))
-
-    def _hil_state(self, t_us: int, geo, force_flu, rates_flu):
+    def _hil_state(self, t_us: int, geo, force_flu, rates_flu) -> tuple:
+        """HIL_STATE_QUATERNION's fields (ground truth), in the message's order."""
         x = self.x
         vn, ve, vd = enu_to_ned((x[3], x[4], x[5]))
         p, q, r = flu_to_frd(rates_flu)
         ax, ay, az = flu_to_frd(force_flu)
         mg = 1000.0 / STANDARD_GRAVITY
-        speed_cm_s = 100.0 * math.sqrt(vn * vn + ve * ve + vd * vd)
-        ints = (round(geo[0] * 1e7), round(geo[1] * 1e7), round(geo[2] * 1000.0),
-                round(vn * 100.0), round(ve * 100.0), round(vd * 100.0),
-                round(speed_cm_s), round(speed_cm_s),
-                round(ax * mg), round(ay * mg), round(az * mg))
+        speed = round(100.0 * math.sqrt(vn * vn + ve * ve + vd * vd))
+        lat, lon, alt = round(geo[0] * 1e7), round(geo[1] * 1e7), round(geo[2] * 1000.0)
+        vn, ve, vd = round(vn * 100.0), round(ve * 100.0), round(vd * 100.0)
+        ax, ay, az = round(ax * mg), round(ay * mg), round(az * mg)
         # Clamped into the fields' ranges: a touchdown spike or a diverged flight would
-        # not fit (the pack fails later, where it cannot be caught per field).
-        i16, u16, i32 = (-32767, 32767), (0, 65535), (-2**31, 2**31 - 1)
-        lims = (i32, i32, i32, i16, i16, i16, u16, u16, i16, i16, i16)
-        ints = tuple(_clamp_int(v, *lim) for v, lim in zip(ints, lims))
-        return mavlink.MAVLink_hil_state_quaternion_message(
-            t_us, quat_enu_flu_to_ned_frd((x[6], x[7], x[8], x[9])), p, q, r, *ints)
+        # not fit (the pack fails later, where it cannot be caught per field). Checked
+        # at once, clamped only when needed: clamping every field cost ~8 us a frame.
+        i16, i32 = _INT16_MAX, 2**31 - 1
+        if not (-i16 <= vn <= i16 and -i16 <= ve <= i16 and -i16 <= vd <= i16
+                and -i16 <= ax <= i16 and -i16 <= ay <= i16 and -i16 <= az <= i16):
+            vn, ve, vd, ax, ay, az = (_clamp_int(v, -i16, i16)
+                                      for v in (vn, ve, vd, ax, ay, az))
+        if not (-i32 - 1 <= lat <= i32 and -i32 - 1 <= lon <= i32 and -i32 - 1 <= alt <= i32):
+            lat, lon, alt = (_clamp_int(v, -i32 - 1, i32) for v in (lat, lon, alt))
+        if speed > _UINT16_MAX:
+            speed = _UINT16_MAX
+        return (t_us, quat_enu_flu_to_ned_frd((x[6], x[7], x[8], x[9])), p, q, r, lat, lon,
+                alt, vn, ve, vd, speed, speed, ax, ay, az)
 
     @staticmethod
-    def _hil_gps(t_us: int, fix: GpsFix):
+    def _hil_gps(t_us: int, fix: GpsFix) -> tuple:
+        """HIL_GPS's fields for a fix, in the message's order."""
         vn, ve, vd = fix.vel_ned_m_s
         cog = 65535 if fix.cog_deg is None else _clamp_int(fix.cog_deg * 100.0, 0, 35999)
-        return mavlink.MAVLink_hil_gps_message(
+        return (
             t_us, fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
             round(fix.alt_m * 1000.0), _clamp_int(fix.eph_m * 100.0, 1, 65534),
             _clamp_int(fix.epv_m * 100.0, 1, 65534),
@@ -279,16 +314,17 @@ class Simulation:
         return self.battery.reading(self.rotor_power_w()) if self.battery else None
 
     @staticmethod
-    def _battery_status(r: BatteryReading):
-        """BATTERY_STATUS of a reading: id 0, all functions, LiPo, temperature unknown,
-        the pack voltage in voltages[0] (cells not measured), the rest UINT16_MAX."""
+    def _battery_status(r: BatteryReading) -> tuple:
+        """BATTERY_STATUS's fields for a reading: id 0, all functions, LiPo, temperature
+        unknown, the pack voltage in voltages[0] (cells not measured), the rest
+        UINT16_MAX."""
         mv = _clamp_int(r.voltage_v * 1000.0, 0, 2 * (_UINT16_MAX - 1))
         first = min(mv, _UINT16_MAX - 1)
         voltages = [first] + [_UINT16_MAX] * 9
         if mv > first:   # above 65.534 V the rest goes into the next entry (the spec's rule)
             voltages[1] = mv - first
         t_left = r.time_remaining_s
-        return mavlink.MAVLink_battery_status_message(
+        return (
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, _INT16_MAX,
             voltages, _clamp_int(r.current_a * 100.0, -1, _INT16_MAX),
             _clamp_int(r.consumed_mah, 0, 2**31 - 1), _clamp_int(r.energy_j * 0.01, 0, 2**31 - 1),
@@ -333,15 +369,12 @@ class Simulation:
         battery over it with the frame's starting rotor power."""
         if self.battery is not None:
             self.battery.step(self.rotor_power_w(), FRAME_S)
-        x, w, cmd, c, m = self.x, self.omega, self.omega_cmd, self.consts, self.motors
-        for _ in range(PHYSICS_STEPS):
-            airborne = x[2] > GROUND_Z_M or x[5] != 0.0
-            v_before = x[3:6]
-            x, w = rk4_step(x, w, cmd, PHYSICS_DT_S, c, m)
-            if airborne and x[2] == GROUND_Z_M and x[3] == x[4] == x[5] == 0.0:
-                # touchdown: the ground took the velocity away (see _with_impact)
-                self._impact_m_s = tuple(-v for v in v_before)
-        self.x, self.omega = x, w
+        self.x, self.omega, touchdown = rk4_steps(self.x, self.omega, self.omega_cmd,
+                                                  PHYSICS_DT_S, self.consts, self.motors,
+                                                  PHYSICS_STEPS)
+        if touchdown is not None:
+            # the ground took this velocity away (see _with_impact)
+            self._impact_m_s = touchdown
         self.frame += 1
 
     def write_truth(self, writer: TruthWriter) -> None:
@@ -378,6 +411,8 @@ class ServerOptions:
     hold_disarmed_after_s : float or None
         Lockstep: from this simulated time on, hold the clock while the autopilot's
         answers are disarmed (see the module docstring) [s]; None = never.
+    stage_times : Path or None
+        Write the per-stage timings (`StageTimes.summary`) to this JSON file at exit.
     """
 
     config_dir: Path = CONFIG_DIR
@@ -389,6 +424,7 @@ class ServerOptions:
     idle_exit_s: float | None = None
     port_override: int | None = None
     hold_disarmed_after_s: float | None = None
+    stage_times: Path | None = None
 
     def __post_init__(self):
         if self.hold_disarmed_after_s is not None and self.speed is not None:
@@ -448,6 +484,16 @@ class Stats:
                    f"left"))
 
 
+#: Where a frame's wall time goes (``--stage-times``, `autopilot.cycle_stats.StageTimes`):
+#: dynamics (``advance``: 4 RK4 steps, motors, battery; and ``command`` in lockstep),
+#: sensors (``sense``: the samples and their noise), encode (``encode``: the messages
+#: built and packed), socket (the send, then in lockstep the wait for the answer and its
+#: decoding, resends and holds included; in real time the sleep and the drain of the
+#: commands), truth (the truth CSV row; 0 without ``--truth``).
+STAGES = ("dynamics", "sensors", "encode", "socket", "truth")
+CPU_STAGES = ("dynamics", "sensors", "encode")   # the simulator's own CPU per frame
+
+
 class _Shutdown(BaseException):
     """Raised by the SIGTERM/SIGINT handler to unwind the loop.
 
@@ -480,7 +526,8 @@ class _Link:
     def __init__(self, port: int, stats: Stats):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
-        self.rx = mavlink.MAVLink(None)
+        self.rx = hilwire.Decoder(accept=(hilwire.HEARTBEAT, hilwire.HIL_ACTUATOR_CONTROLS))
+        self.peer_system = 0                 # the system id of the last message heard
         self.stats = stats
         self.peer: tuple[str, int] | None = None
         self.last_heard = time.monotonic()
@@ -492,11 +539,14 @@ class _Link:
         came.
         """
         data, addr = self.sock.recvfrom(_RECV_BYTES)
-        try:
-            msg = self.rx.decode(bytearray(data))
-        except Exception:  # pymavlink raises MAVError, struct.error, IndexError...
+        msg = None
+        for _, fields in self.rx.parse(data):   # one, normally; an answer before a heartbeat
+            if fields is not None and (msg is None or type(fields) is ACTUATORS):
+                msg = fields
+        if msg is None:      # nothing of ours that checked (framing, CRC, signed, ...)
             self.stats.bad_datagrams += 1
             return None
+        self.peer_system = data[5]
         self.last_heard = time.monotonic()
         if addr != self.peer:
             if self.peer is not None:
@@ -504,10 +554,8 @@ class _Link:
             self.peer = addr
         return msg
 
-    def send(self, datagrams: list[bytes]) -> None:
-        sendto, peer = self.sock.sendto, self.peer
-        for d in datagrams:
-            sendto(d, peer)
+    def send(self, datagram: bytes) -> None:
+        self.sock.sendto(datagram, self.peer)
 
 
 def _wait_for_heartbeat(link: _Link) -> None:
@@ -523,7 +571,7 @@ def _wait_for_heartbeat(link: _Link) -> None:
             continue
         if type(msg) is HEARTBEAT:
             log.info("autopilot connected from %s:%d (system %d): clock started",
-                     *link.peer, msg.get_srcSystem())
+                     *link.peer, link.peer_system)
             return
 
 
@@ -534,7 +582,7 @@ def serve(options: ServerOptions) -> int:
     -------
     int
         Process exit status: 0 after SIGTERM/SIGINT or the idle exit, 1 when the port
-        cannot be bound or the truth file cannot be created.
+        cannot be bound or the truth or stage-times file cannot be created.
     """
     vehicle = load_vehicle(options.config_dir / "vehicle.toml")
     battery = load_battery_config(options.config_dir / "vehicle.toml")
@@ -554,6 +602,17 @@ def serve(options: ServerOptions) -> int:
         link.sock.close()
         log.error("cannot write the truth file %s: %s", options.truth, e.strerror or e)
         return 1
+    try:   # opened now, so that a bad path fails before the flight, not after it
+        times_file = (open(options.stage_times, "w") if options.stage_times is not None
+                      else None)
+    except OSError as e:
+        link.sock.close()
+        if truth is not None:
+            truth.close()
+        log.error("cannot write the stage-times file %s: %s", options.stage_times,
+                  e.strerror or e)
+        return 1
+    times = StageTimes(STAGES, CPU_STAGES)
     idle_s = options.idle_exit_s if options.idle_exit_s is not None else IDLE_EXIT_S[options.mode]
     mode = "lockstep" if options.speed is None else f"real time x{options.speed:g}"
     hold = options.hold_disarmed_after_s
@@ -572,9 +631,9 @@ def serve(options: ServerOptions) -> int:
         stats.cpu_start = time.process_time()
         if options.speed is None:
             reason = _lockstep(sim, link, truth, stats, idle_s,
-                               _NEVER_US if hold is None else hold_frame_usec(hold))
+                               _NEVER_US if hold is None else hold_frame_usec(hold), times)
         else:
-            reason = _realtime(sim, link, truth, stats, idle_s, options.speed)
+            reason = _realtime(sim, link, truth, stats, idle_s, options.speed, times)
     except _Shutdown as e:
         reason = str(e)
     except KeyboardInterrupt:
@@ -588,18 +647,37 @@ def serve(options: ServerOptions) -> int:
                 sim.write_truth(truth)
             truth.close()
         link.sock.close()
+        summary = times.summary("sitl", options.mode)
+        # the exit line's wall time (time.monotonic): from the clock start to the last
+        # frame sent, measured apart from the stages
+        summary["wall_s"] = max(stats.wall_end - stats.wall_start, 0.0)
+        if times_file is not None:
+            with times_file:
+                json.dump(summary, times_file, indent=1)
+                times_file.write("\n")
     log.info("exit (%s): %s", reason, stats.summary(sim.time_usec / 1e6, sim.battery_reading()))
+    if times.frames:
+        log.info("stage medians: %s us; dynamics + sensors + encode %.1f us a frame",
+                 ", ".join(f"{name} {v['median_us']:.1f}"
+                           for name, v in summary["stages"].items()),
+                 summary["cpu_per_frame_us"])
     return 0
 
 
 def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: Stats,
-              idle_s: float, hold_us: int = _NEVER_US) -> str:
-    """Lockstep: send a frame, step only on its answer, resend it after 20 ms of silence.
+              idle_s: float, hold_us: int = _NEVER_US, times: StageTimes | None = None
+              ) -> str:
+    """Lockstep: send a frame (one datagram), step only on its answer, resend it after
+    20 ms of silence.
 
     From frame `hold_us` on, a disarmed answer holds the clock instead (the frame is
-    resent every 20 ms, counted as held) until an armed one comes.
+    resent every 20 ms, counted as held) until an armed one comes. Each frame's stages
+    go to `times`.
     """
+    times = times if times is not None else StageTimes(STAGES, CPU_STAGES)
     perf = time.perf_counter
+    clock = time.perf_counter_ns
+    add_times = times.add
     receive, sock = link.receive, link.sock
     resend_after = RESEND_TIMEOUT_S
     sock.settimeout(resend_after)
@@ -615,7 +693,7 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         """
         signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
         try:
-            link.send(datagrams)
+            link.send(datagram)
             if lost:
                 stats.resends += 1
             else:
@@ -623,15 +701,21 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         finally:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
 
+    t_frame = clock()
     while True:
         t_us = sim.time_usec
-        datagrams = sim.datagrams()
+        t_sense = clock()
+        sim.sense()
+        t_sensed = clock()
+        datagram = sim.encode()   # the whole frame, truth last: resent as it is
+        t_encoded = clock()
         stats.frames += 1  # before sending: a frame the autopilot saw is always counted
-        link.send(datagrams)
-        datagrams.append(sim.truth_datagram())  # off the critical path; resent with the rest
-        link.send(datagrams[-1:])
+        link.send(datagram)
+        truth_ns = 0
         if truth is not None:  # written while the autopilot computes its answer
+            t_truth = clock()
             sim.write_truth(truth)
+            truth_ns = clock() - t_truth
         now = time.monotonic()
         stats.wall_end = now
         deadline = now + resend_after
@@ -685,31 +769,47 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
             log.info("armed: clock released at t=%.3f s after %.2f s (wall) held",
                      t_us / 1e6, now - held_since)
             held_since = None
+        t_answered = clock()
         if sim.command(msg.controls, msg.mode):
             stats.nan_commands += 1
         was_armed = was_armed or sim.armed
         sim.advance()
+        t_next = clock()
+        add_times(t_next - t_frame, t_next - t_answered, t_sensed - t_sense,
+                  t_encoded - t_sensed, t_answered - t_encoded - truth_ns, truth_ns)
+        t_frame = t_next
 
 
 def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: Stats,
-              idle_s: float, speed: float) -> str:
-    """Real time x `speed`: send a frame, sleep to the next frame's wall time, take the
-    newest command that came in meanwhile (or hold the last one), step, repeat."""
+              idle_s: float, speed: float, times: StageTimes | None = None) -> str:
+    """Real time x `speed`: send a frame (one datagram), sleep to the next frame's wall
+    time, take the newest command that came in meanwhile (or hold the last one), step,
+    repeat. Each frame's stages go to `times`."""
+    times = times if times is not None else StageTimes(STAGES, CPU_STAGES)
     period = FRAME_US * 1e-6 / speed
     perf = time.perf_counter
+    clock = time.perf_counter_ns
+    add_times = times.add
     link.sock.setblocking(False)  # drained, never waited on: time.sleep paces (~50 us)
     next_t = time.monotonic()
     last_command = next_t
     commanded = False  # whether commands are arriving (for the cut/resume messages)
     behind_logged = False
+    t_frame = clock()
     while True:
         mark = perf()
-        datagrams = sim.datagrams()
+        t_sense = clock()
+        sim.sense()
+        t_sensed = clock()
+        datagram = sim.encode()
+        t_encoded = clock()
         stats.frames += 1
-        link.send(datagrams)
-        link.send([sim.truth_datagram()])
+        link.send(datagram)
+        truth_ns = 0
         if truth is not None:
+            t_truth = clock()
             sim.write_truth(truth)
+            truth_ns = clock() - t_truth
         stats.busy_s += perf() - mark
         next_t += period
         remaining = next_t - time.monotonic()
@@ -744,6 +844,11 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
             log.info("autopilot silent for %.1f s (wall): exiting, so that no simulator "
                      "outlives its autopilot", idle_s)
             return "autopilot silent"
+        t_drained = clock()
         sim.advance()
+        t_next = clock()
         stats.busy_s += perf() - mark
         stats.wall_end = time.monotonic()
+        add_times(t_next - t_frame, t_next - t_drained, t_sensed - t_sense,
+                  t_encoded - t_sensed, t_drained - t_encoded - truth_ns, truth_ns)
+        t_frame = t_next

@@ -360,18 +360,23 @@ _FRAME_MSG_IDS = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_
 
 
 def _frame_time_usec(datagram: bytes) -> tuple[int, int] | None:
-    """(msgid, time_usec) of a one-message MAVLink 2 sensor-frame datagram, else None.
+    """(msgid, time_usec) of the first timed message of a MAVLink 2 sensor-frame
+    datagram, else None.
 
-    time_usec is the first payload field of HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION
-    (uint64, offset 10 after the MAVLink 2 header; trailing zeros may be trimmed).
+    A frame is one datagram (HIL_GPS?, BATTERY_STATUS?, HIL_SENSOR, HIL_STATE_QUATERNION,
+    concatenated); BATTERY_STATUS has no time_usec and is stepped over. time_usec is the
+    first payload field of HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION (uint64, offset
+    10 after the MAVLink 2 header; trailing zeros may be trimmed).
     """
-    if len(datagram) < 12 or datagram[0] != 0xFD:
-        return None
-    msgid = datagram[7] | datagram[8] << 8 | datagram[9] << 16
-    if msgid not in _FRAME_MSG_IDS:
-        return None
-    payload = datagram[10:10 + datagram[1]] + bytes(8)
-    return msgid, struct.unpack_from("<Q", payload)[0]
+    offset = 0
+    while offset + 12 <= len(datagram) and datagram[offset] == 0xFD:
+        size = datagram[offset + 1]
+        msgid = datagram[offset + 7] | datagram[offset + 8] << 8 | datagram[offset + 9] << 16
+        if msgid in _FRAME_MSG_IDS:
+            payload = datagram[offset + 10:offset + 10 + size] + bytes(8)
+            return msgid, struct.unpack_from("<Q", payload)[0]
+        offset += 12 + size + (13 if datagram[offset + 2] & 1 else 0)
+    return None
 
 
 class ClockGate:

@@ -7,6 +7,8 @@ import re
 import numpy as np
 import pytest
 
+import hilwire
+
 from autopilot.config import CONFIG_DIR, ConfigError
 from autopilot.vehicle.frames import euler_to_quat, flu_to_frd
 from autopilot.vehicle.params import load_vehicle
@@ -537,7 +539,8 @@ def test_eph_epv_are_the_configured_sigma_in_cm(config, eph_cm, epv_cm):
     assert fix.eph_m == max(0.01, math.hypot(g.horizontal_noise_m, g.horizontal_bias_m))
     assert fix.epv_m == max(0.01, math.hypot(g.vertical_noise_m, g.vertical_bias_m))
     # AND HIL_GPS carries them in cm, as PX4 reads them, with a 3D fix
-    msg = Simulation._hil_gps(0, fix)
+    (_, msg), = hilwire.Decoder().parse(
+        hilwire.Encoder(1, 1).hil_gps(*Simulation._hil_gps(0, fix)))
     assert (msg.eph, msg.epv, msg.fix_type) == (eph_cm, epv_cm, 3)
     assert msg.satellites_visible == int(g.satellites)
 

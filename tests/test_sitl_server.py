@@ -7,6 +7,7 @@ on pymavlink's ``common`` dialect over a plain UDP socket on 127.0.0.1.
 """
 from __future__ import annotations
 
+import collections
 import math
 import re
 import signal
@@ -117,6 +118,7 @@ class FakeAutopilot:
         self.sock.bind(("127.0.0.1", 0))
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.rx = mavlink.MAVLink(None)
+        self._queued = collections.deque()   # the rest of the last datagram's messages
         self.last_time = None
         self.last_answer = None
         self.answered_s = None
@@ -133,13 +135,17 @@ class FakeAutopilot:
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))
 
     def recv(self, timeout: float):
-        """The next message, or None after `timeout` seconds."""
+        """The next message, or None after `timeout` seconds. A datagram holds a whole
+        frame (its messages concatenated): they come out one by one, in order."""
+        if self._queued:
+            return self._queued.popleft()
         self.sock.settimeout(timeout)
         try:
             data, _ = self.sock.recvfrom(2048)
         except socket.timeout:
             return None
-        return self.rx.decode(bytearray(data))
+        self._queued.extend(self.rx.parse_buffer(data) or ())
+        return self._queued.popleft() if self._queued else None
 
     def frame(self, timeout: float = 5.0, new_only: bool = True) -> Frame:
         """The next frame (GPS?, BATTERY?, SENSOR, then its STATE). A resent frame already

@@ -1,0 +1,281 @@
+# test_sitl_wire.py - the simulator's frames on the wire: one datagram per frame
+"""Each sensor frame leaves the simulator as one UDP datagram: HIL_GPS and BATTERY_STATUS
+when due, HIL_SENSOR (which closes the sensor part), then the ground truth
+HIL_STATE_QUATERNION, concatenated (issue 10: one datagram per direction per frame).
+Checked against the MAVLink 2 framing (pymavlink's parser checks each CRC), against the
+autopilot's own decoder (`SimDecoder`), and through the ``python -m sitl`` process.
+
+`SitlProcess` and `Answerer` (a minimal lockstep autopilot) are shared with
+test_sitl_stage_times.py.
+"""
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.links.sim_link import SimDecoder
+from autopilot.vehicle.params import load_vehicle
+from sitl.battery import load_battery_config
+from sitl.sensors import load_sensor_config
+from sitl.server import ARMED_FLAG, FRAME_US, Simulation
+
+ROOT = Path(__file__).resolve().parent.parent
+MTU_SAFE_BYTES = 1400          # below Ethernet's 1500 with IP/UDP headers and tunnels
+GPS, BATTERY, SENSOR, TRUTH = ("HIL_GPS", "BATTERY_STATUS", "HIL_SENSOR",
+                               "HIL_STATE_QUATERNION")
+FRAME_MESSAGES = (mavlink.MAVLink_hil_gps_message, mavlink.MAVLink_battery_status_message,
+                  mavlink.MAVLink_hil_sensor_message,
+                  mavlink.MAVLink_hil_state_quaternion_message)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _messages(datagram: bytes) -> list:
+    """Every message of one datagram, in order, with a fresh parser (so nothing of an
+    earlier datagram is carried over); pymavlink raises on a bad CRC or length."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = False
+    return parser.parse_buffer(datagram) or []
+
+
+def _flying_sim(seed: int = 3) -> Simulation:
+    return Simulation(load_vehicle(), load_sensor_config("rtk"), seed,
+                      battery=load_battery_config())
+
+
+class SitlProcess:
+    """``python -m sitl`` on a free port, its stderr in a file; killed by `close`."""
+
+    def __init__(self, tmp_path: Path, *args: str):
+        self.port = _free_port()
+        self.log_path = tmp_path / f"sitl-{self.port}.log"
+        self._log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl", "--port", str(self.port), *args],
+            cwd=ROOT, stderr=self._log, stdout=subprocess.DEVNULL)
+        deadline = time.monotonic() + 20.0
+        while "waiting for the autopilot" not in self.log:
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"sitl did not start; log:\n{self.log}")
+            time.sleep(0.02)
+
+    @property
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        return self.proc.wait(timeout_s)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._log.close()
+
+
+class Answerer:
+    """The autopilot's side of the simulator link, reduced to datagrams: a HEARTBEAT to
+    start the clock, then each frame's datagram as it came and an answer to it."""
+
+    def __init__(self, port: int):
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def _send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+
+    def datagram(self, timeout_s: float) -> bytes | None:
+        self.sock.settimeout(timeout_s)
+        try:
+            return self.sock.recv(65535)
+        except socket.timeout:
+            return None
+
+    def connect(self) -> bytes:
+        """Heartbeats until the first frame's datagram comes; returns it."""
+        for _ in range(100):
+            self._send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))
+            data = self.datagram(0.1)
+            if data is not None:
+                return data
+        raise AssertionError("the simulator never sent a frame")
+
+    def answer(self, time_usec: int, rotors=(0.0, 0.0, 0.0, 0.0), armed: bool = False):
+        self._send(mavlink.MAVLink_hil_actuator_controls_message(
+            time_usec, [float(c) for c in rotors] + [0.0] * 12, ARMED_FLAG if armed else 0, 0))
+
+    def fly(self, frames: int, rotors=(0.0, 0.0, 0.0, 0.0), armed: bool = False
+            ) -> list[bytes]:
+        """Connect, then answer `frames` frames; every datagram received, in order (the
+        last frame's one unanswered)."""
+        got = [self.connect()]
+        for _ in range(frames):
+            self.answer(_messages(got[-1])[-2].time_usec, rotors, armed)
+            data = self.datagram(5.0)
+            assert data is not None, "no frame after an answer"
+            got.append(data)
+        return got
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    started = []
+
+    def start(*args):
+        s = SitlProcess(tmp_path, *args)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.close()
+
+
+@pytest.fixture
+def answerer():
+    made = []
+
+    def make(port):
+        a = Answerer(port)
+        made.append(a)
+        return a
+
+    yield make
+    for a in made:
+        a.close()
+
+
+# ------------------------------------------------------------------ in-process
+
+def test_a_frame_is_its_messages_concatenated_sensor_part_then_truth():
+    # GIVEN two simulators with the same seed, one packing its frames message by message
+    # (datagrams() + truth_datagram()) and one as a single datagram (frame_datagram()),
+    # flown with the same commands through a climb (rtk noise, battery)
+    parts_sim, whole_sim = _flying_sim(), _flying_sim()
+    seqs = []
+    for k in range(300):
+        parts = [*parts_sim.datagrams(), parts_sim.truth_datagram()]
+        whole = whole_sim.frame_datagram()
+        # THEN the one datagram is the same bytes as the messages end to end
+        assert whole == b"".join(parts)
+        # AND it holds, in order, HIL_GPS and BATTERY_STATUS on their frames (10 Hz:
+        # every 25th), HIL_SENSOR, then the truth, all stamped with the frame's time
+        msgs = _messages(whole)
+        due = [GPS, BATTERY] if k % 25 == 0 else []
+        assert [m.get_type() for m in msgs] == [*due, SENSOR, TRUTH]
+        assert {m.time_usec for m in msgs if hasattr(m, "time_usec")} == {k * FRAME_US}
+        seqs += [m.get_seq() for m in msgs]
+        for sim in (parts_sim, whole_sim):
+            sim.command([0.8, 0.8, 0.8, 0.8], ARMED_FLAG)
+            sim.advance()
+    # AND every message took the next sequence number (none packed twice, none skipped)
+    assert seqs == [i % 256 for i in range(len(seqs))]
+
+
+def test_the_autopilot_decoder_takes_the_frame_and_skips_the_truth():
+    # GIVEN a frame datagram with GPS and battery (frame 0) and one without (frame 1)
+    sim, twin = _flying_sim(), _flying_sim()
+    by_parts = SimDecoder()
+    for k in range(2):
+        bundle = sim.frame_datagram()
+        # WHEN the autopilot's decoder reads the datagram
+        decoder = SimDecoder()
+        frame = decoder.decode(bundle, received_ns=7)
+        # THEN it gives the frame that closes at HIL_SENSOR, GPS and battery attached on
+        # frame 0, nothing malformed (the truth is skipped by its header, not decoded)
+        expected = None
+        for part in twin.datagrams():
+            expected = by_parts.decode(part, received_ns=7) or expected
+        twin.truth_datagram()   # keeps the twin's sequence numbers in step
+        assert frame == expected and frame.time_usec == k * FRAME_US
+        assert (frame.gps is not None, frame.battery is not None) == (k == 0, k == 0)
+        assert decoder.malformed == 0 and decoder.non_finite == 0
+        for s in (sim, twin):
+            s.advance()
+
+
+def test_the_largest_frame_fits_a_datagram_that_is_never_fragmented():
+    # GIVEN every message a frame can carry at its full MAVLink 2 size (10 header bytes,
+    # the whole payload with extensions: no trailing zeros trimmed, 2 CRC bytes; the
+    # simulator does not sign)
+    largest = sum(10 + cls.unpacker.size + 2 for cls in FRAME_MESSAGES)
+    # THEN even that frame stays under the MTU-safe size
+    assert largest <= MTU_SAFE_BYTES, largest
+    # AND the frames of a flight (rtk, battery: 2000 frames, 8 s) are no larger
+    sim = _flying_sim()
+    sizes = []
+    for k in range(2000):
+        sizes.append(len(sim.frame_datagram()))
+        sim.command([0.8 if k < 400 else 0.7] * 4, ARMED_FLAG)
+        sim.advance()
+    assert max(sizes) <= largest
+
+
+# ------------------------------------------------------------------ through the process
+
+def test_each_lockstep_frame_comes_as_one_datagram_and_a_resend_repeats_its_bytes(
+        sitl, answerer):
+    # GIVEN a lockstep simulator (rtk noise: the GPS and battery frames carry data)
+    sim = sitl("--sensors", "rtk")
+    ap = answerer(sim.port)
+    # WHEN 60 frames are answered (0.24 s simulated)
+    got = ap.fly(60, rotors=[0.8] * 4, armed=True)
+    # THEN each datagram is one whole frame, 4 ms after the one before: GPS and battery
+    # (every 25th frame) before HIL_SENSOR, the truth last, sequence numbers running on
+    for k, data in enumerate(got):
+        msgs = _messages(data)
+        due = [GPS, BATTERY] if k % 25 == 0 else []
+        assert [m.get_type() for m in msgs] == [*due, SENSOR, TRUTH], k
+        assert {m.time_usec for m in msgs if hasattr(m, "time_usec")} == {k * FRAME_US}
+        assert len(data) <= MTU_SAFE_BYTES
+    seqs = [m.get_seq() for data in got for m in _messages(data)]
+    assert seqs == [(seqs[0] + i) % 256 for i in range(len(seqs))]
+    # AND WHEN the last frame is left unanswered, it comes again byte for byte
+    # (resent after 20 ms; 5 s allowed on a loaded machine)
+    again = ap.datagram(5.0)
+    assert again == got[-1]
+    assert sim.stop() == 0
+
+
+def test_each_real_time_frame_comes_as_one_datagram(sitl, answerer):
+    # GIVEN a simulator in real time (x2: a frame every 2 ms of wall time)
+    sim = sitl("--speed", "2")
+    ap = answerer(sim.port)
+    # WHEN the autopilot takes 40 datagrams, answering each
+    got = [ap.connect()]
+    while len(got) < 40:
+        msgs = _messages(got[-1])
+        ap.answer(msgs[-2].time_usec)
+        data = ap.datagram(5.0)
+        assert data is not None
+        got.append(data)
+    # THEN each is one whole frame, and the frames follow each other 4 ms (simulated)
+    # apart: none split over two datagrams, none sent twice
+    times = []
+    for data in got:
+        msgs = _messages(data)
+        assert [m.get_type() for m in msgs][-2:] == [SENSOR, TRUTH]
+        assert [m.get_type() for m in msgs].count(SENSOR) == 1
+        times.append(msgs[-2].time_usec)
+    assert times == [FRAME_US * k for k in range(40)]
+    assert sim.stop() == 0
