@@ -12,6 +12,9 @@ PAPER_OUT ?= runs/paper
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	# Compile the EKF's kernels once (numba caches them beside the source), so that no
+	# process pays for it at its start.
+	$(PY) -c "import autopilot.estimation.ekf_kernels"
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -22,6 +25,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.bench_core --out runs/bench_core.json
+	$(PY) -m bench.bench_codec --out runs/bench_codec.json
 	$(PY) -m bench.bench_stack --out runs/bench_stack.json --core runs/bench_core.json
 
 reproduce: $(STAMP)

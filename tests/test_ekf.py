@@ -12,6 +12,7 @@ from experiments import ekf_consistency as consistency
 
 import still_samples
 from autopilot.estimation.ekf import N_STATES, Ekf, load_ekf_config
+from autopilot.estimation.ekf_kernels import error_transition
 from autopilot.messages import BaroSample, GpsFix, ImuSample, MagSample
 from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_rotation
 from experiments.sensor_flight import fly_with_sensors, true_imu_bias_flu
@@ -72,7 +73,10 @@ def test_error_propagation_matrix_matches_the_nonlinear_prediction():
     imu = ImuSample(0.004, (0.6, -0.2, 9.7), (0.35, -0.25, 0.3))
     base = _filter_in_motion()
     base.predict(imu)
-    F = base._F
+    dt = imu.time_s   # the filter stood at t = 0
+    F = np.empty((N_STATES, N_STATES))   # the transition that prediction used
+    error_transition(F, base._last_rotation, base._last_force, base._last_rate, dt,
+                     base._decay(dt))
     s0 = base.nominal()
     eps = 1e-6
     for j in range(15):

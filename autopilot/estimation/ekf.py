@@ -43,6 +43,7 @@ import pymap3d
 from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
+from autopilot.estimation.ekf_kernels import fuse_group, propagate_covariance
 from autopilot.estimation.lowpass import LowPass2p
 from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
                                  StateEstimate)
@@ -175,7 +176,6 @@ class Ekf:
         self._bgps = [0.0, 0.0, 0.0]
         self._bbaro = 0.0           # baro altitude - (origin altitude + p_z) [m]
         self.P = np.zeros((N_STATES, N_STATES))
-        self._F = np.eye(N_STATES)
         self._Q = np.zeros(N_STATES)
         self._dx = np.zeros(N_STATES)
         self._q_key = None
@@ -183,6 +183,7 @@ class Ekf:
         self._queue: deque = deque(maxlen=QUEUE_LENGTH)   # (fuse, args) waiting for a cycle
         self._last_force = (0.0, 0.0, gravity_m_s2)                    # body [m/s^2]
         self._last_rotation = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        self._last_rate = (0.0, 0.0, 0.0)     # bias-corrected mean body rate [rad/s]
         self.dropped_measurements = 0
         # (t, p - correction so far, v - correction so far), newest last; long enough
         # for a fix that waited in a full queue
@@ -326,8 +327,8 @@ class Ekf:
         decay = self._decay(dt)
         b = self._bgps
         self._bgps = [b[0] * decay, b[1] * decay, b[2] * decay]  # Gauss-Markov mean
-        self._propagate_covariance(R, f, w, dt, decay)
-        self._last_force, self._last_rotation = f, R
+        propagate_covariance(self.P, R, f, w, dt, decay, self._process_noise(dt, decay))
+        self._last_force, self._last_rotation, self._last_rate = f, R, w
         self._record()
         if self._queue:
             fuse, args = self._queue.popleft()
@@ -341,32 +342,6 @@ class Ekf:
             self._decay_dt = dt
             self._decay_value = math.exp(-dt / self.config.gps_bias_time_constant_s)
         return self._decay_value
-
-    def _propagate_covariance(self, R, f, w, dt: float, decay: float) -> None:
-        """P = F P F' + Q for the error dynamics (Sola eq. 269, first order in dt).
-
-        F's nonzero off-diagonal blocks are written entry by entry: on 3x3 blocks that
-        is cheaper than numpy's per-call cost.
-        """
-        F = self._F
-        fx, fy, fz = f
-        wx, wy, wz = w
-        for i in range(3):
-            ri0, ri1, ri2 = R[i]
-            F[i, 3 + i] = dt                       # dp/dv
-            # dv/dtheta = -R [f x] dt
-            F[3 + i, 6] = -dt * (ri1 * fz - ri2 * fy)
-            F[3 + i, 7] = -dt * (ri2 * fx - ri0 * fz)
-            F[3 + i, 8] = -dt * (ri0 * fy - ri1 * fx)
-            F[3 + i, 12], F[3 + i, 13], F[3 + i, 14] = -dt * ri0, -dt * ri1, -dt * ri2
-            F[6 + i, 9 + i] = -dt                  # dtheta/db_g
-            F[15 + i, 15 + i] = decay
-        # dtheta/dtheta = I - [w x] dt
-        F[6, 7], F[6, 8], F[7, 8] = dt * wz, -dt * wy, dt * wx
-        F[7, 6], F[8, 6], F[8, 7] = -dt * wz, dt * wy, -dt * wx
-        P = F @ self.P @ F.T
-        P.flat[::N_STATES + 1] += self._process_noise(dt, decay)
-        self.P = P
 
     def _process_noise(self, dt: float, decay: float) -> np.ndarray:
         """Diagonal of Q for a step dt (cached: dt and the receiver's accuracy rarely change)."""
@@ -410,44 +385,23 @@ class Ekf:
         self._queue.append((fuse, args))
 
     # -- fusion machinery ----------------------------------------------------------------
-    def _innovation_variance(self, h, r: float) -> float:
-        """h P h' + r for a sparse row h = ((index, coefficient), ...)."""
-        if len(h) <= 3:
-            item = self.P.item
-            return sum(ci * cj * item(i, j) for i, ci in h for j, cj in h) + r
-        idx = [i for i, _ in h]
-        c = np.array([ci for _, ci in h])
-        return float(c @ (self.P[:, idx] @ c)[idx]) + r
-
-    def _fuse_scalar(self, h, y: float, r: float) -> float:
-        """One scalar update of the error state; returns y^2 / S (its NIS)."""
-        P, dx = self.P, self._dx
-        if len(h) <= 3:   # a few columns: cheaper added than gathered
-            (i0, c0), *rest = h
-            Ph = P[:, i0] * c0
-            for i, ci in rest:
-                Ph += P[:, i] * ci
-        else:
-            Ph = P[:, [i for i, _ in h]] @ np.array([ci for _, ci in h])
-        y -= sum(ci * dx.item(i) for i, ci in h)  # sequential: what earlier rows explained
-        s = sum(ci * Ph.item(i) for i, ci in h) + r
-        k = Ph / s
-        dx += k * y
-        P -= np.outer(k, Ph)
-        return y * y / s
-
     def _fuse_group(self, name: str, rows, gate_sigma: float) -> bool:
-        """Gate on the prior covariance, then fuse rows of (h, y, r): all or none."""
+        """Gate on the prior covariance, then fuse rows of (h, y, r): all or none.
+
+        h = ((state index, coefficient), ...) is one sparse measurement row (every row
+        of a group as long), y its innovation, r its noise variance (independent rows);
+        the arithmetic is ``ekf_kernels.fuse_group``'s.
+        """
         stats = self.stats[name]
-        g2 = gate_sigma * gate_sigma
-        ratio = max(y * y / (g2 * self._innovation_variance(h, r)) for h, y, r in rows)
+        accepted, ratio, nis = fuse_group(
+            self.P, self._dx, np.array([[i for i, _ in h] for h, _, _ in rows]),
+            np.array([[c for _, c in h] for h, _, _ in rows], dtype=float),
+            np.array([row[1] for row in rows], dtype=float),
+            np.array([row[2] for row in rows], dtype=float), gate_sigma * gate_sigma)
         stats.last_test_ratio = ratio
-        if not ratio <= 1.0:        # also refuses NaN
+        if not accepted:
             stats.rejected += 1
             return False
-        nis = 0.0
-        for h, y, r in rows:
-            nis += self._fuse_scalar(h, y, r)
         stats.accepted += 1
         stats.last_accepted_s = self._time_s
         stats.nis_sum += nis
@@ -470,9 +424,6 @@ class Ekf:
         self._bbaro += dx[18]
         self._q = quat_integrate(self._q, dx[6:9], 1.0)
         self._dx[:] = 0.0
-        P = self.P
-        P += P.T      # symmetric again (rounding drifts it)
-        P *= 0.5
 
     # -- measurements (queued; `predict` fuses them one group a cycle) ---------------------
     def update_gps(self, fix: GpsFix) -> None:
