@@ -54,6 +54,13 @@ def main(argv=None) -> int:
         parser.error("--instance must be 0..99")
     params_path = args.params or default_params_path(args.instance)
     persisted: dict[str, float] = {}
+    if args.stage_times is not None:   # a path that cannot be written fails now, not at exit
+        try:
+            args.stage_times.touch()
+        except OSError as e:
+            print(f"autopilot: cannot write the stage-times file {args.stage_times}: "
+                  f"{e.strerror or e}", file=sys.stderr)
+            return 2
     try:
         defaults = parameters.defaults(args.config)
         persisted, warnings = parameters.load(params_path)

@@ -43,9 +43,12 @@ FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget
 OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
 #: Where a control cycle's wall time goes (``--stage-times``): waiting for the frame,
 #: decoding it, the estimator (prediction and fusions), the rest of the core (commander,
-#: reference, LQR, mixer), encoding and sending the answer, telemetry (snapshot, build,
-#: send), and the ground stations served since the last frame.
-STAGES = ("wait", "decode", "estimate", "control", "encode", "publish", "gcs")
+#: reference, LQR, mixer), encoding the answer, sending it (the system call; in lockstep
+#: it may include the simulator's turn on this core), telemetry (snapshot, build, send),
+#: and the ground stations served since the last frame.
+STAGES = ("wait", "decode", "estimate", "control", "encode", "send", "publish", "gcs")
+#: The autopilot's own work in a cycle (cpu_per_frame_us): all but the waits.
+CPU_STAGES = ("decode", "estimate", "control", "encode", "publish", "gcs")
 
 
 @dataclass
@@ -89,7 +92,7 @@ class Autopilot:
         self._behind_said = (0, 0)       # (late cycles, skipped frames) last said
         self._behind_said_wall = -math.inf
         self._announced_state = None
-        self.times = StageTimes(STAGES, cpu_stages=STAGES[1:])
+        self.times = StageTimes(STAGES, cpu_stages=CPU_STAGES)
         self._idle_from_ns = self._gcs_ns = self._estimate_ns = 0
         self.core.status.append((mavlink.MAV_SEVERITY_INFO,
                                  f"quadpilot: estimator {self.core.estimator.name}, LQR at "
@@ -188,9 +191,14 @@ class Autopilot:
         t_control = clock()
         command = core.control(frame, time.monotonic())
         t_encode = clock()
-        self.sim.send_actuators(frame.time_usec, command, core.commander.armed)
+        answer = self.sim.actuators(frame.time_usec, command, core.commander.armed)
+        t_send = clock()
+        # The cycle ends just before the answer goes to the system call: in lockstep the
+        # send wakes the simulator, which may run on this core before the call returns
+        # (its frame, not ours: "send" in the stage times).
+        cycle_us = (t_send - frame.received_ns) * 1e-3
+        self.sim.send_datagram(answer)
         t_sent = clock()
-        cycle_us = (t_sent - frame.received_ns) * 1e-3
         self.cycles.add(cycle_us)
         self.load.add(cycle_us)
         for msg in self.publisher.publish(core.snapshot()):
@@ -198,7 +206,8 @@ class Autopilot:
         self._warn_if_behind()
         wait = max(0, frame.received_ns - self._idle_from_ns)
         stages = (wait, t_control - self._estimate_ns - frame.received_ns, self._estimate_ns,
-                  t_encode - t_control, t_sent - t_encode, clock() - t_sent, self._gcs_ns)
+                  t_encode - t_control, t_send - t_encode, t_sent - t_send,
+                  clock() - t_sent, self._gcs_ns)
         self.times.add(sum(stages), *stages)
         self._gcs_ns = 0
 
@@ -227,7 +236,7 @@ class Autopilot:
         if self.cfg.stage_times is not None:
             try:   # the simulator knows the mode (lockstep or real time); this side not
                 self.cfg.stage_times.write_text(json.dumps(
-                    self.times.summary("autopilot", None), indent=1))
+                    self.times.summary("autopilot", None), indent=1) + "\n")
             except OSError as e:
                 print(f"autopilot: cannot write {self.cfg.stage_times}: {e}", file=sys.stderr)
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "

@@ -13,8 +13,10 @@ absolute time means little) and writes them to a JSON file:
                         with the delay buffer), GPS velocity (3), barometer (1),
                         heading (1), plus a 19x19 copy (~1 us); a cycle pays for a
                         prediction and at most one of these
-  inprocess_real_time_factor  simulated / wall time of a 60 s flight, 1 kHz physics,
-                        250 Hz control (the ceiling for the MAVLink lockstep figure)
+  inprocess_real_time_factor  simulated / wall time of bench_stack's flight (the circle
+                        mission, one lap, perfect sensors) flown by the same FlightCore
+                        and Simulation in one process (experiments.sensor_flight): the
+                        lockstep figure without the sockets
 
     python -m bench.bench_core --out runs/bench_core.json
 """
@@ -35,7 +37,7 @@ from autopilot.control.law import design_controller
 from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import load_vehicle
 from bench.output import publish
-from experiments.inprocess import fly, paper_state
+from experiments.inprocess import paper_state
 from experiments.reproduce_paper import quadpilot_trajectory
 from experiments.sensor_flight import fly_with_sensors
 from autopilot.messages import ImuSample
@@ -86,16 +88,15 @@ def run() -> dict:
         "control_cycle_us": median_us(cycle, 5000),
     }
     figures.update(ekf_figures())
-    flight_s, walls = 60.0, []
+    walls, flown_s = [], []
     for _ in range(3):
         t0 = time.perf_counter()
-        fly(vehicle, controller,
-            lambda t: setpoint_from_flat(traj.flat(t), vehicle, time_s=t),
-            hover_state(), flight_s, physics_hz=1000.0, control_hz=config.rate_hz)
+        log, _, _ = fly_with_sensors("perfect", seed=0, laps=1)
         walls.append(time.perf_counter() - t0)
-    figures["inprocess_flight_s"] = flight_s
+        flown_s.append(float(log.time_s[-1]))
+    figures["inprocess_flight_s"] = statistics.median(flown_s)
     figures["inprocess_wall_s_median"] = statistics.median(walls)
-    figures["inprocess_real_time_factor"] = flight_s / statistics.median(walls)
+    figures["inprocess_real_time_factor"] = statistics.median(flown_s) / statistics.median(walls)
     figures["machine"] = {"python": platform.python_version(), "processor": platform.machine(),
                           "numpy": np.__version__}
     return figures

@@ -4,7 +4,9 @@
 Runs `python -m gcs_scripts.fly_circle --spawn` (perfect sensors, one lap) REPEATS
 times and reports the median lockstep real-time factor and the autopilot's cycle time
 (HIL_SENSOR read -> HIL_ACTUATOR_CONTROLS sent) p50/p99 from each run's report.json,
-next to the in-process ceiling of bench_core (the same flight without MAVLink).
+next to the in-process figure of bench_core (the same flight, the same FlightCore,
+without the sockets), and where each process's frame time goes: the medians, over the
+runs, of each stage's median from the processes' ``--stage-times`` files.
 
     python -m bench.bench_stack --out runs/bench_stack.json [--instance N]
 """
@@ -19,24 +21,36 @@ import tempfile
 from pathlib import Path
 
 from bench.output import publish
+from gcs_scripts.fly_circle import STAGE_TIMES
 
 REPEATS = 3
 
 
-def fly_once(instance: int, out: Path) -> dict:
+def fly_once(instance: int, out: Path) -> tuple[dict, dict]:
+    """One flight: its report, and {process: its --stage-times summary}."""
     cmd = [sys.executable, "-m", "gcs_scripts.fly_circle", "--spawn", "--laps", "1",
            "--sensors", "perfect", "--instance", str(instance), "--out", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
         raise RuntimeError(f"flight failed ({done.returncode}): {done.stderr.strip()[-500:]}")
-    return json.loads((out / "report.json").read_text())
+    stages = {name: json.loads((out / file).read_text()) for name, file in STAGE_TIMES.items()}
+    return json.loads((out / "report.json").read_text()), stages
+
+
+def stage_medians(runs: list[dict]) -> dict:
+    """{stage: median over the runs of its median [us]} for one process's summaries."""
+    names = runs[0]["stages"]
+    return {name: statistics.median(r["stages"][name]["median_us"] for r in runs)
+            for name in names}
 
 
 def run(instance: int, repeats: int = REPEATS) -> dict:
-    reports = []
+    reports, stages = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(repeats):
-            reports.append(fly_once(instance, Path(tmp) / f"run{k}"))
+            report, times = fly_once(instance, Path(tmp) / f"run{k}")
+            reports.append(report)
+            stages.append(times)
     rtf = [r["real_time_factor"] for r in reports]
     p50 = [r["autopilot_cycle_us"]["p50"] for r in reports]
     p99 = [r["autopilot_cycle_us"]["p99"] for r in reports]
@@ -47,6 +61,12 @@ def run(instance: int, repeats: int = REPEATS) -> dict:
         "autopilot_cycle_p50_us_median": statistics.median(p50),
         "autopilot_cycle_p99_us_median": statistics.median(p99),
         "rms_error_xyz_m_runs": [r["rms_error_m"]["xyz"] for r in reports],
+        "autopilot_stage_median_us": stage_medians([s["autopilot"] for s in stages]),
+        "sitl_stage_median_us": stage_medians([s["sitl"] for s in stages]),
+        "sitl_cpu_per_frame_us_median": statistics.median(
+            s["sitl"]["cpu_per_frame_us"] for s in stages),
+        "autopilot_cpu_per_frame_us_median": statistics.median(
+            s["autopilot"]["cpu_per_frame_us"] for s in stages),
     }
 
 

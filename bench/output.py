@@ -13,6 +13,10 @@ def publish(figures: dict, out: Path) -> None:
     for key, value in figures.items():
         if isinstance(value, float):
             print(f"{key:36s} {value:10.2f}")
+        elif isinstance(value, dict) and all(isinstance(v, float) for v in value.values()):
+            print(key)   # a breakdown (stage -> time): one line each
+            for name, v in value.items():
+                print(f"  {name:34s} {v:10.2f}")
         elif not isinstance(value, dict):
             print(f"{key:36s} {value}")
     out.parent.mkdir(parents=True, exist_ok=True)

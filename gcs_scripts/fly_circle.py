@@ -7,9 +7,10 @@
                                      [--hold-disarmed-after T | --no-hold]
 
 With --spawn (the default) the script starts the simulator and the autopilot itself
-(``python -m sitl --sensors S --seed N --truth OUT/truth.csv --hold-disarmed-after 3``
-and ``python -m autopilot``, their output in OUT/sitl.log and OUT/autopilot.log) and
-always stops them again. The simulator's clock stands still from 3 s simulated on
+(``python -m sitl --sensors S --seed N --truth OUT/truth.csv --stage-times
+OUT/sitl_stages.json --hold-disarmed-after 3`` and ``python -m autopilot --params
+OUT/params.txt --stage-times OUT/autopilot_stages.json``, their output in OUT/sitl.log
+and OUT/autopilot.log) and always stops them again. The simulator's clock stands still from 3 s simulated on
 while the vehicle is disarmed (``--hold-disarmed-after T`` changes T, ``--no-hold``
 runs the clock freely): the script sets the flight up while it stands, so that its
 commands take effect on that frame and not on whatever frame the wall clock gives them,
@@ -68,12 +69,14 @@ from gcs_scripts.upload_mission import (MissionUploadError, load_mission,  # noq
                                         rows_to_upload, upload_mission)
 from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
-__all__ = ["CLIMB_PER_LAP_M", "PreparedMission", "prepare_circle_mission", "circle_spec",
+__all__ = ["CLIMB_PER_LAP_M", "STAGE_TIMES", "PreparedMission", "prepare_circle_mission", "circle_spec",
            "FlightRecorder", "child_commands", "read_configs", "stopped", "parse_args", "main"]
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
 CONFIG_DIR = PROJECT_DIR / "config"
 DEFAULT_MISSION = CONFIG_DIR / "missions" / "circle.waypoints"
+#: --spawn: where each child writes its stage times (in OUT) when it exits.
+STAGE_TIMES = {"sitl": "sitl_stages.json", "autopilot": "autopilot_stages.json"}
 #: The paper's climb, P_z = 0.001 t, over one 20 s lap [m].
 CLIMB_PER_LAP_M = 0.001 * 20.0
 ARM_RETRY_S = 15.0        # keep retrying a temporarily refused arm this long (wall)
@@ -441,9 +444,11 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         common += ["--instance", str(args.instance)]
     hold = [] if args.hold is None else ["--hold-disarmed-after", f"{args.hold:g}"]
     return [("sitl", [sys.executable, "-m", "sitl", *common, "--sensors", args.sensors,
-                      "--seed", str(args.seed), "--truth", str(args.out / "truth.csv"), *hold]),
+                      "--seed", str(args.seed), "--truth", str(args.out / "truth.csv"),
+                      "--stage-times", str(args.out / STAGE_TIMES["sitl"]), *hold]),
             ("autopilot", [sys.executable, "-m", "autopilot", *common,
-                           "--params", str(args.out / "params.txt")])]
+                           "--params", str(args.out / "params.txt"),
+                           "--stage-times", str(args.out / STAGE_TIMES["autopilot"])])]
 
 
 def ports_in_use(instance: int) -> list[int]:

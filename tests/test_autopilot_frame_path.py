@@ -19,6 +19,8 @@ import time
 
 import pytest
 
+import hilwire
+
 from autopilot import parameters
 from autopilot.app import FRAME_BUDGET_US, Autopilot, AutopilotConfig
 from autopilot.config import CONFIG_DIR
@@ -43,8 +45,12 @@ def rig(monkeypatch):
     sim = Simulation(vehicle, load_sensor_config("perfect"), 0)
     decoder = SimDecoder()
     sent = []
-    monkeypatch.setattr(ap.sim, "send_actuators",
-                        lambda usec, command, armed: sent.append((usec, list(command))))
+    wire = hilwire.Decoder(accept=(hilwire.HIL_ACTUATOR_CONTROLS,))
+
+    def capture(datagram):   # what would go to the simulator, decoded from its bytes
+        (_, answer), = wire.parse(datagram)
+        sent.append((answer.time_usec, list(answer.controls[:4])))
+    monkeypatch.setattr(ap.sim, "send_datagram", capture)
 
     def frames(n, received_ns=None):
         out = []

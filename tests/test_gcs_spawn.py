@@ -203,8 +203,11 @@ def test_spawned_children_get_the_documented_command_lines(tmp_path):
     (sitl_name, sitl), (ap_name, ap) = fly_circle.child_commands(args)
     assert (sitl_name, ap_name) == ("sitl", "autopilot")
     assert sitl == [sys.executable, "-m", "sitl", "--sensors", "rtk", "--seed", "4",
-                    "--truth", str(tmp_path / "truth.csv"), "--hold-disarmed-after", "3"]
-    assert ap == [sys.executable, "-m", "autopilot", "--params", str(tmp_path / "params.txt")]
+                    "--truth", str(tmp_path / "truth.csv"),
+                    "--stage-times", str(tmp_path / "sitl_stages.json"),
+                    "--hold-disarmed-after", "3"]
+    assert ap == [sys.executable, "-m", "autopilot", "--params", str(tmp_path / "params.txt"),
+                  "--stage-times", str(tmp_path / "autopilot_stages.json")]
 
 
 def _free_instance() -> int:
@@ -220,7 +223,8 @@ def test_instance_n_is_passed_to_both_children(tmp_path):
     (_, sitl), (_, ap) = fly_circle.child_commands(args)
     assert sitl[sitl.index("--instance") + 1] == "2"
     assert ap == [sys.executable, "-m", "autopilot", "--instance", "2",
-                  "--params", str(tmp_path / "params.txt")]
+                  "--params", str(tmp_path / "params.txt"),
+                  "--stage-times", str(tmp_path / "autopilot_stages.json")]
 
 
 def test_a_taken_simulator_port_stops_the_flight_before_it_starts(tmp_path, capsys):

@@ -1,12 +1,26 @@
-# mavlink.py - the one place that sets pymavlink up (MAVLink 2, common dialect)
-"""pymavlink behind a small adapter.
+# mavlink.py - the autopilot's pymavlink set-up (MAVLink 2, common dialect, encoder, links)
+"""The autopilot's pymavlink set-up: MAVLink 2, the common dialect, an encoder, a link.
 
-pymavlink's ``mavutil`` picks its wire version from the MAVLINK20 environment variable
-at import; it is set here, once, before anything imports mavutil. Everything that opens
-a link or packs messages takes ``mavlink`` (the generated common dialect) and
-``mavutil`` from here. The pure modules that only read MAV_* constants (the mission
-items, protocol and executor) import the dialect module directly: it has no wire
-version to choose.
+Why it exists: pymavlink's ``mavutil`` chooses MAVLink 1 or 2 from the MAVLINK20
+environment variable each time its ``set_dialect`` runs (at mavutil's import, and
+again here). This module sets the variable and then ``set_dialect("common")``, so every
+mavutil connection in the process speaks MAVLink 2 with the common dialect, whichever
+was imported first (the setting is process-wide). It also holds what the autopilot's
+links share: ``encoder`` (a file-less MAVLink 2 packer with robust parsing) and
+``open_connection`` (a connection string, with a loopback udpout bound to 127.0.0.1).
+
+Who takes pymavlink from here: the ground-station link (``links/gcs_link.py``) and the
+modules that name messages or constants (``app.py``, ``gcs_service.py``,
+``commander.py``, ``telemetry.py``, ``offboard.py``, ``parameters/server.py``;
+``links/sim_link.py`` for constants only: the simulator link's bytes are ``hilwire``'s),
+and some tests. Who imports pymavlink itself: the mission modules (``mission/items.py``,
+``protocol.py``, ``executor.py``: the v20 dialect, for MAV_* constants; they build
+messages with the encoder they are handed); the simulator (``sitl/server.py``: the v20
+dialect for constants, ``hilwire`` for the wire, never mavutil: sitl imports nothing
+from ``autopilot.links``); the ground-station scripts (``gcs_scripts/``: they set
+MAVLINK20 themselves and import mavutil, as a user's script does); and several tests.
+Importing ``pymavlink.dialects.v20`` directly is safe: that module is MAVLink 2 whatever
+the variable says; only mavutil depends on it.
 """
 from __future__ import annotations
 

@@ -98,20 +98,23 @@ class SimLink:
     def close(self) -> None:
         self.sock.close()
 
-    def _send(self, datagram: bytes) -> None:
+    def send_datagram(self, datagram: bytes) -> None:
         try:
             self.sock.sendto(datagram, self.address)
         except OSError:
             pass  # the simulator is not up yet (ICMP refused); lockstep resends
 
     def send_heartbeat(self) -> None:
-        self._send(self.wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+        self.send_datagram(self.wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
                                        0, 0, mavlink.MAV_STATE_ACTIVE))
 
+    def actuators(self, time_usec: int, commands, armed: bool) -> bytes:
+        """The datagram answering frame `time_usec`: rotor commands in [0, 1]."""
+        return self.wire.hil_actuator_controls(
+            time_usec, commands, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
+
     def send_actuators(self, time_usec: int, commands, armed: bool) -> None:
-        """Rotor commands in [0, 1] for the frame `time_usec` answers (one datagram)."""
-        self._send(self.wire.hil_actuator_controls(
-            time_usec, commands, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0))
+        self.send_datagram(self.actuators(time_usec, commands, armed))
 
     def receive(self, timeout_s: float) -> list[SensorFrame]:
         """Frames that arrived; waits up to `timeout_s` for the first datagram."""
