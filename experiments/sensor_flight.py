@@ -155,7 +155,8 @@ def _start_mission(core: FlightCore, laps: int, log: SensorFlight) -> bool:
             mavlink.MAV_RESULT_ACCEPTED:
         return False
     (circle,) = core.nav.mission.circles
-    log.circle_from_s = circle.lap_start_times_s()[1]
+    laps_s = circle.lap_start_times_s()
+    log.circle_from_s = laps_s[1] if len(laps_s) > 1 else math.inf   # one lap: no steady part
     log.circle_to_s = circle.end_time_s
     return True
 
