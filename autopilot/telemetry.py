@@ -3,7 +3,8 @@
 
 Pure functions ``f(mav, ...) -> message`` (``mav`` the link's pymavlink encoder; the
 caller sends), each message's fields and units as MAVLink's common.xml defines them.
-Conversions go through ``autopilot.vehicle.frames``; geodetic positions through pymap3d
+Conversions go through ``autopilot.vehicle.frames``; geodetic positions through
+``autopilot.vehicle.geodetic``
 about the estimator's origin. `StreamSchedule` says which streams are due; its rates can
 be changed per stream (SET_MESSAGE_INTERVAL), `STREAM_IDS` maps message ids to streams.
 """
@@ -12,13 +13,12 @@ from __future__ import annotations
 import hashlib
 import math
 
-import pymap3d
-
 from autopilot.control.trajectory import FlatOutput
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import BatterySample, GpsFix, SensorHealth, StateEstimate
 from autopilot.vehicle.frames import (enu_to_ned, euler_enu_flu_to_ned_frd, flu_to_frd,
                                       quat_enu_flu_to_ned_frd)
+from autopilot.vehicle.geodetic import local_frame
 
 __all__ = ["StreamSchedule", "DEFAULT_RATES_HZ", "STREAM_IDS", "attitude", "local_position",
            "position_target", "global_position", "gps_global_origin", "home_position",
@@ -168,9 +168,8 @@ def position_target(mav, t_s: float, ref: FlatOutput):
 
 
 def _geodetic(origin, enu):
-    lat0, lon0, alt0 = origin
-    lat, lon, alt = pymap3d.enu2geodetic(enu[0], enu[1], enu[2], lat0, lon0, alt0)
-    return float(lat), float(lon), float(alt)
+    return local_frame(tuple(origin)).to_geodetic(float(enu[0]), float(enu[1]),
+                                                  float(enu[2]))
 
 
 def global_position(mav, est: StateEstimate, origin, home_up_m: float):

@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import pymap3d
 
 from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
@@ -27,6 +26,7 @@ from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
 from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
                                  StateEstimate)
 from autopilot.vehicle.frames import euler_to_quat, quat_integrate, quat_to_euler, wrap_pi
+from autopilot.vehicle.geodetic import local_frame
 
 __all__ = ["ComplementaryConfig", "ComplementaryEstimator", "load_complementary_config"]
 
@@ -204,8 +204,7 @@ class ComplementaryEstimator:
                                     zip(fix.velocity_enu_m_s, prev.velocity_enu_m_s))
         if not self.initialised or fix.fix_type < 3:
             return
-        lat0, lon0, alt0 = self.origin
-        e, n, u = pymap3d.geodetic2enu(fix.lat_deg, fix.lon_deg, fix.alt_m, lat0, lon0, alt0)
+        e, n, u = local_frame(self.origin).to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
         floor = self.config.gps_position_floor_m
         rh, rv = max(fix.eph_m, floor) ** 2, max(fix.epv_m, floor) ** 2
         rvel = self.config.gps_velocity_noise_m_s ** 2

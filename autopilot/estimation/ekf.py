@@ -38,17 +38,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pymap3d
 
 from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
+from autopilot.estimation.ekf_kernels import fuse_group, propagate_covariance
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
-from autopilot.estimation.ekf_kernels import fuse_group, propagate_covariance
 from autopilot.estimation.lowpass import LowPass2p
 from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
                                  StateEstimate)
 from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_euler,
                                       quat_to_rotation, wrap_pi)
+from autopilot.vehicle.geodetic import local_frame
 
 __all__ = ["EkfConfig", "Ekf", "NominalState", "FusionStats", "load_ekf_config", "N_STATES"]
 
@@ -431,10 +431,9 @@ class Ekf:
         self._last_gps = fix
         if not self.initialised or fix.fix_type < 3:
             return
-        lat0, lon0, alt0 = self.origin
-        z = pymap3d.geodetic2enu(fix.lat_deg, fix.lon_deg, fix.alt_m, lat0, lon0, alt0)
+        z = local_frame(self.origin).to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
         t_meas = fix.time_s - self.config.gps_delay_s
-        self._enqueue(self._fuse_gps_position, tuple(map(float, z)), t_meas, fix)
+        self._enqueue(self._fuse_gps_position, z, t_meas, fix)
         self._enqueue(self._fuse_gps_velocity, t_meas, fix)
 
     def _fuse_gps_position(self, z, t_meas: float, fix: GpsFix) -> None:

@@ -9,7 +9,7 @@ never re-planned from where the vehicle happens to be). Time is the simulated cl
 passed in. No I/O.
 
 Frames: items are converted to the local ENU frame of the estimator's origin
-(``origin_geodetic`` = lat0, lon0, alt0 AMSL) with pymap3d; relative altitudes
+(``origin_geodetic`` = lat0, lon0, alt0 AMSL) with ``vehicle.geodetic``; relative altitudes
 (GLOBAL_RELATIVE_ALT*) are above home (``home_enu_m``, where the vehicle armed); LOCAL_NED
 items are metres north/east/down from the origin (``frames.ned_to_enu``).
 
@@ -53,7 +53,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.control.trajectory import (DEFAULT_ACCEL_M_S2, DEFAULT_JERK_M_S3, Circle,
@@ -61,6 +60,7 @@ from autopilot.control.trajectory import (DEFAULT_ACCEL_M_S2, DEFAULT_JERK_M_S3,
                                           Trajectory)
 from autopilot.mission.items import RELATIVE_ALT_FRAMES, MissionItem, validate
 from autopilot.vehicle.frames import ned_to_enu
+from autopilot.vehicle.geodetic import local_frame
 
 __all__ = ["MissionDefaults", "MissionExecutor", "CircleInfo", "ItemWindow"]
 
@@ -160,8 +160,8 @@ class MissionExecutor:
             raise ValueError("origin_geodetic is (lat_deg, lon_deg, alt_m)")
         self.home_enu_m = np.array(home_enu_m, dtype=float).reshape(3)
         self.defaults = defaults
-        self._home_alt_amsl = float(pymap3d.enu2geodetic(
-            *self.home_enu_m, *self.origin_geodetic)[2])
+        self._local = local_frame(self.origin_geodetic)
+        self._home_alt_amsl = self._local.to_geodetic(*map(float, self.home_enu_m))[2]
         self._traj: Trajectory | None = None
         self._windows: tuple[ItemWindow, ...] = ()
         self._circles: tuple[CircleInfo, ...] = ()
@@ -325,10 +325,9 @@ class MissionExecutor:
             is_here = here_allowed and (math.isnan(lat) or math.isnan(lon)
                                         or (item.x == 0 and item.y == 0))
             if is_here:
-                lat, lon, _ = pymap3d.enu2geodetic(x_here, y_here, 0.0, *self.origin_geodetic)
+                lat, lon, _ = self._local.to_geodetic(x_here, y_here, 0.0)
             alt = item.z + (self._home_alt_amsl if item.frame in RELATIVE_ALT_FRAMES else 0.0)
-            e, n, u = (float(v) for v in pymap3d.geodetic2enu(lat, lon, alt,
-                                                              *self.origin_geodetic))
+            e, n, u = self._local.to_enu(lat, lon, alt)
         else:   # LOCAL_NED: metres north, east, down from the origin
             is_here = here_allowed and (math.isnan(item.x) or math.isnan(item.y))
             e, n, u = ned_to_enu((float(item.x), float(item.y), float(item.z)))
