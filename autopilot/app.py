@@ -11,6 +11,7 @@ answer) is answered with the last command without stepping anything again.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import sys
@@ -100,6 +101,18 @@ class Autopilot:
 
     # -- the loop ------------------------------------------------------------------
     def run(self) -> None:
+        # The garbage collector runs where the loop chooses, after a cycle's answer has
+        # gone out, not at whichever allocation crosses its threshold (a generation-1
+        # pass, ~0.7 ms here, landed inside a control cycle every ~1400 frames). What exists
+        # at start is frozen out of its scans.
+        gc.freeze()
+        gc.disable()
+        try:
+            self._loop()
+        finally:
+            gc.enable()
+
+    def _loop(self) -> None:
         next_heartbeat = next_poll = 0.0
         last_frame_wall = None
         silent_reported = False
@@ -136,6 +149,7 @@ class Autopilot:
                 self.service.serve(now)
             self._send_status_texts()
             self.gcs.flush()
+            _collect_garbage()
             self._gcs_ns += time.perf_counter_ns() - end_ns
 
     def _on_frames(self, frames: list[SensorFrame]) -> None:
@@ -249,3 +263,11 @@ class Autopilot:
               file=sys.stderr)
         self.sim.close()
         self.gcs.close()
+
+
+def _collect_garbage() -> None:
+    """What the collector would do at its default thresholds (700 allocations, then
+    every 10th pass one generation up), done here: between cycles."""
+    young, middle, old = gc.get_count()
+    if young >= 700:
+        gc.collect(2 if old >= 10 else 1 if middle >= 10 else 0)
