@@ -25,58 +25,58 @@ REL = 1e-3
 
 # python -m experiments.seed_sweep --sensors rtk --seeds 0-11
 PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
- 'tracking_xyz_m': [0.03877, 0.06546, 0.03381, 0.05049, 0.02346, 0.04922, 0.03661, 0.02923,
-                    0.04632, 0.02715, 0.05559, 0.03563],
- 'tracking_xyz': {'mean': 0.04098,
-                  'std': 0.01258,
-                  'upper95': 0.0475,
-                  'p95': 0.06003,
-                  'max': 0.06546,
+ 'tracking_xyz_m': [0.03885, 0.06524, 0.03387, 0.05049, 0.02358, 0.04912, 0.03654, 0.02918,
+                    0.04598, 0.02693, 0.05524, 0.03579],
+ 'tracking_xyz': {'mean': 0.0409,
+                  'std': 0.01249,
+                  'upper95': 0.04737,
+                  'p95': 0.05974,
+                  'max': 0.06524,
                   'below_5cm': 9},
- 'tracking_mean_m': {'x': 0.01935, 'y': 0.02395, 'z': 0.02343, 'xyz': 0.04098},
- 'estimator_mean_m': {'x': 0.01869, 'y': 0.01714, 'z': 0.02216, 'xyz': 0.03531},
- 'estimator_upper95_m': {'x': 0.02307, 'y': 0.01998, 'z': 0.02828, 'xyz': 0.04095},
- 'estimator_rms_m': {'x': 0.02037, 'y': 0.01792, 'z': 0.02488, 'xyz': 0.03681},
- 'estimator_rms_upper95_m': {'x': 0.0242, 'y': 0.02056, 'z': 0.03121, 'xyz': 0.04261},
- 'estimator_max_m': {'x': 0.03208, 'y': 0.02657, 'z': 0.04915, 'xyz': 0.06143},
+ 'tracking_mean_m': {'x': 0.01928, 'y': 0.02385, 'z': 0.02343, 'xyz': 0.0409},
+ 'estimator_mean_m': {'x': 0.01868, 'y': 0.01706, 'z': 0.02217, 'xyz': 0.03527},
+ 'estimator_upper95_m': {'x': 0.02308, 'y': 0.01988, 'z': 0.02829, 'xyz': 0.04091},
+ 'estimator_rms_m': {'x': 0.02037, 'y': 0.01784, 'z': 0.02488, 'xyz': 0.03677},
+ 'estimator_rms_upper95_m': {'x': 0.02421, 'y': 0.02046, 'z': 0.03122, 'xyz': 0.04257},
+ 'estimator_max_m': {'x': 0.03213, 'y': 0.0265, 'z': 0.04914, 'xyz': 0.06138},
  'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
- 'saturated_mean': 0.006389}
+ 'saturated_mean': 0.006345}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.5811, 1.886, 0.3659, 0.358, 0.409, 0.9055],
- 'tracking_xyz': {'mean': 0.7509,
-                  'std': 0.5934,
+ 'tracking_xyz_m': [0.5816, 1.885, 0.3669, 0.3579, 0.409, 0.9055],
+ 'tracking_xyz': {'mean': 0.751,
+                  'std': 0.5928,
                   'upper95': 1.239,
-                  'p95': 1.641,
-                  'max': 1.886,
+                  'p95': 1.64,
+                  'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4414, 'y': 0.3442, 'z': 0.4174, 'xyz': 0.7509},
- 'estimator_mean_m': {'x': 0.4081, 'y': 0.3168, 'z': 0.4326, 'xyz': 0.7223},
- 'estimator_upper95_m': {'x': 0.5843, 'y': 0.4765, 'z': 0.9018, 'xyz': 1.193},
- 'estimator_rms_m': {'x': 0.4525, 'y': 0.363, 'z': 0.6769, 'xyz': 0.8915},
- 'estimator_rms_upper95_m': {'x': 0.5867, 'y': 0.504, 'z': 1.139, 'xyz': 1.353},
- 'estimator_max_m': {'x': 0.6418, 'y': 0.6134, 'z': 1.594, 'xyz': 1.824},
+ 'tracking_mean_m': {'x': 0.4415, 'y': 0.3441, 'z': 0.4174, 'xyz': 0.751},
+ 'estimator_mean_m': {'x': 0.408, 'y': 0.3168, 'z': 0.4326, 'xyz': 0.7223},
+ 'estimator_upper95_m': {'x': 0.5838, 'y': 0.4763, 'z': 0.9018, 'xyz': 1.193},
+ 'estimator_rms_m': {'x': 0.4522, 'y': 0.3629, 'z': 0.6769, 'xyz': 0.8913},
+ 'estimator_rms_upper95_m': {'x': 0.5862, 'y': 0.5036, 'z': 1.139, 'xyz': 1.353},
+ 'estimator_max_m': {'x': 0.6406, 'y': 0.6128, 'z': 1.594, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.02073}
+ 'saturated_mean': 0.02075}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
 PINNED_PERFECT = {'seeds': [0],
- 'tracking_xyz_m': [0.003237],
- 'tracking_xyz': {'mean': 0.003237,
+ 'tracking_xyz_m': [0.003243],
+ 'tracking_xyz': {'mean': 0.003243,
                   'std': None,
                   'upper95': None,
-                  'p95': 0.003237,
-                  'max': 0.003237,
+                  'p95': 0.003243,
+                  'max': 0.003243,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.001729, 'y': 0.00273, 'z': 0.000197, 'xyz': 0.003237},
- 'estimator_mean_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.002919},
+ 'tracking_mean_m': {'x': 0.001731, 'y': 0.002736, 'z': 0.0001969, 'xyz': 0.003243},
+ 'estimator_mean_m': {'x': 0.001397, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.002919},
+ 'estimator_rms_m': {'x': 0.001397, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.001411, 'y': 0.002547, 'z': 0.0002109, 'xyz': 0.002919},
+ 'estimator_max_m': {'x': 0.001397, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 
@@ -158,7 +158,7 @@ def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(fl
     # GIVEN the lap-2 xyz RMS of 12 rtk flights
     d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
     # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
-    # (measured 4.75 cm: 5 % headroom)
+    # (measured 4.74 cm: 5 % headroom)
     assert d["upper95"] < PAPER_CLAIM_M
     # AND its caveat: not every flight is (9 of 12 under 5 cm, the worst 6.5 cm: pinned)
     assert d["max"] > PAPER_CLAIM_M
@@ -186,7 +186,7 @@ def test_gps_estimator_error_is_below_the_receivers_stated_accuracy_on_average(f
         d = distribution([r["estimator_rms_m"][axis] for r in flights["gps"]])
         # THEN the README's claim: the pooled RMS (the error's 1 sigma over the seeds) is
         # below the receiver's stated 1 sigma on each axis, and so is the mean (measured
-        # pooled 0.453 / 0.363 / 0.677 m against 0.583 / 0.583 / 0.943 m)
+        # pooled 0.452 / 0.363 / 0.677 m against 0.583 / 0.583 / 0.943 m)
         assert d["rms"] < acc[axis], axis
         assert d["mean"] < acc[axis], axis
     # AND its caveat: single flights are not (2, 1, 1 of 6 over it on x, y, z: pinned)
