@@ -3,8 +3,9 @@
 shares (os.sched_setaffinity; the competitor is bounded in time): the scheduler hands the
 autopilot the core in slices, frames pile up behind it, and it must absorb them (every
 sample estimated, the controller run once on the newest: autopilot/app.py _on_frames),
-count them, and fly on. One lap at --speed 2 (29 s of wall time); --speed 1 (twice as
-long) is not flown yet.
+count them, and fly on. One lap at --speed 1 (real time: what a companion computer
+sees, ~100 s of wall time) and at --speed 2 (the same flight in half the wall time: each
+frame's budget halved, so the starvation is twice as deep).
 """
 from __future__ import annotations
 
@@ -68,9 +69,9 @@ def _counters(log: str) -> dict:
             "late": int(re.search(r"cycles over budget (\d+)", line).group(1))}
 
 
-@pytest.mark.parametrize("speed", [2.0])
+@pytest.mark.parametrize("speed", [1.0, 2.0])
 def test_a_starved_autopilot_flies_the_circle_in_real_time(tmp_path, speed):
-    # GIVEN the autopilot sharing its core with a busy loop, the simulator at 2x real time
+    # GIVEN the autopilot sharing its core with a busy loop, the simulator at `speed`
     started = time.monotonic()
     code, report, log = _starved_flight(tmp_path, speed)
     # THEN the mission completes and the vehicle stays in control: the circle's RMS error
@@ -78,11 +79,15 @@ def test_a_starved_autopilot_flies_the_circle_in_real_time(tmp_path, speed):
     assert code == 0, log[-3000:]
     unstarved = ONE_LAP["rms_error_m.xyz"]
     assert report["rms_error_m"]["xyz"] < 3 * unstarved, (report["rms_error_m"], unstarved)
-    # AND the starvation was real and is counted: frames arrived while the autopilot was
-    # off its core and were estimated, not flown one by one (measured: 1731 of ~14 500
-    # frames skipped, 33 cycles over the 4 ms budget)
+    # AND at --speed 2 the starvation was real and is counted: frames arrived while the
+    # autopilot was off its core and were estimated, not flown one by one (measured on
+    # the flight core: 72 of ~15 000 frames skipped, 3.64 mm against 3.04 mm unstarved;
+    # before it, 1731 skipped, 33 cycles late, 4.3 mm). At --speed 1 the same share of
+    # the core leaves twice the time per frame: 4 skipped (3.10 mm), too few to assert
+    # that a faster machine would skip any.
     counters = _counters(log)
-    assert counters["skipped"] > 0, counters
+    if speed >= 2.0:
+        assert counters["skipped"] > 0, counters
     print(f"speed {speed}: rms xyz {report['rms_error_m']['xyz'] * 1e3:.2f} mm "
           f"(unstarved {unstarved * 1e3:.2f}), {counters}, "
           f"wall {time.monotonic() - started:.0f} s")
