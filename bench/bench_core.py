@@ -15,8 +15,8 @@ absolute time means little) and writes them to a JSON file:
                         prediction and at most one of these
   inprocess_real_time_factor  simulated / wall time of bench_stack's flight (the circle
                         mission, one lap, perfect sensors) flown by the same FlightCore
-                        and Simulation in one process (experiments.sensor_flight): the
-                        lockstep figure without the sockets
+                        and Simulation in one process (experiments.sensor_flight, from
+                        the same instance's start): the lockstep figure without sockets
 
     python -m bench.bench_core --out runs/bench_core.json
 """
@@ -58,7 +58,7 @@ def median_us(fn, calls: int, repeats: int = REPEATS) -> float:
     return statistics.median(samples)
 
 
-def run() -> dict:
+def run(instance: int) -> dict:
     vehicle = load_vehicle()
     config = load_controller()
     consts = PlantConstants(vehicle)
@@ -91,7 +91,7 @@ def run() -> dict:
     walls, flown_s = [], []
     for _ in range(3):
         t0 = time.perf_counter()
-        log, _, _ = fly_with_sensors("perfect", seed=0, laps=1)
+        log, _, _ = fly_with_sensors("perfect", seed=0, laps=1, instance=instance)
         walls.append(time.perf_counter() - t0)
         flown_s.append(float(log.time_s[-1]))
     figures["inprocess_flight_s"] = statistics.median(flown_s)
@@ -145,8 +145,11 @@ def ekf_figures() -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="Benchmark the core hot path.")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_core.json"))
+    parser.add_argument("--instance", type=int, default=9,
+                        help="the in-process flight starts where bench_stack's instance "
+                             "does (default 9, as bench_stack)")
     args = parser.parse_args(argv)
-    figures = run()
+    figures = run(args.instance)
     publish(figures, args.out)
     return 0
 

@@ -41,6 +41,7 @@ from experiments.metrics import rms_by_axis
 from gcs_scripts.fly_circle import DEFAULT_MISSION, prepare_circle_mission
 from gcs_scripts.upload_mission import load_mission
 from sitl.server import ARMED_FLAG, Simulation
+from sitl.geodesy import instance_home
 from sitl.sensors import load_sensor_config
 
 __all__ = ["SensorFlight", "fly_with_sensors", "circle_mission"]
@@ -81,18 +82,23 @@ def circle_mission(laps: float) -> tuple[MissionItem, ...]:
 def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
                      estimator: EstimatorConfig | None = None, ground_s: float = 5.0,
                      control_on_truth: bool = False, duration_s: float | None = None,
-                     observer: Callable | None = None, gps_filter: Callable | None = None):
+                     observer: Callable | None = None, gps_filter: Callable | None = None,
+                     instance: int = 0):
     """Fly and return (SensorFlight, estimator, simulation).
 
     control_on_truth: the commander, the navigator and the LQR fly on the true state (so
     the estimate's error does not move the vehicle: the setting for Monte Carlo tests of
     the estimator alone); default the estimate. duration_s: stop here instead of once landed and disarmed.
     gps_filter: GpsFix -> GpsFix applied to each fix before the estimator (glitches).
+    instance: start where ``python -m sitl --instance N`` starts (25 N m East of the
+    circle's centre: the mission then begins with the flight there).
     """
     vehicle = load_vehicle()
     core = FlightCore(vehicle, load_controller(), estimator or load_estimator_config(),
                       parameters.defaults(CONFIG_DIR))
-    sim = Simulation(vehicle, load_sensor_config(profile), seed)
+    sensors = load_sensor_config(profile)
+    sensors = replace(sensors, home=instance_home(sensors.home, instance))
+    sim = Simulation(vehicle, sensors, seed)
     home = sim.suite.config.home
     decoder = SimDecoder()
     est = core.estimator
