@@ -24,21 +24,7 @@ from sitl.dynamics import (PlantConstants, hover_state, rk4_step, rk4_steps,
                            specific_force_body, state_derivative)
 from sitl.motors import MotorModel
 from sitl.server import CPU_STAGES, STAGES
-from test_sitl_wire import ROOT, Answerer, SitlProcess, _free_port, _messages
-
-
-@pytest.fixture
-def sitl(tmp_path):
-    started = []
-
-    def start(*args):
-        s = SitlProcess(tmp_path, *args)
-        started.append(s)
-        return s
-
-    yield start
-    for s in started:
-        s.close()
+from test_sitl_wire import ROOT, Answerer, _free_port, _messages, sitl  # noqa: F401 (fixture)
 
 
 def _check_shape(report: dict, mode: str, frames: int) -> None:
