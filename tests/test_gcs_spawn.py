@@ -116,7 +116,10 @@ def test_stop_escalates_to_sigterm_and_sigkill(tmp_path):
 
 
 # ------------------------------------------------------------- Children in a parent
+# Each parent script starts with SIGINT as a terminal gives it: a suite started as a
+# background job inherits it ignored (bash does that), and the parent would never see it.
 PARENT = textwrap.dedent("""
+    import signal; signal.signal(signal.SIGINT, signal.default_int_handler)
     import sys, time
     from pathlib import Path
     from gcs_scripts.spawn import Children, raise_on_termination
@@ -587,6 +590,7 @@ def test_fly_circle_without_heartbeat_fails_and_stops_the_children(tmp_path, cap
 
 
 FLY_PARENT = textwrap.dedent("""
+    import signal; signal.signal(signal.SIGINT, signal.default_int_handler)
     import sys
     from gcs_scripts import fly_circle
     out, mission, port, pid_dir = sys.argv[1:5]
