@@ -5,7 +5,7 @@ fusion of a measurement group, as plain loops over arrays compiled by numba.
 Measured (``python -m bench.bench_core``): numpy's per-call overhead made a 3-row GPS
 velocity fusion cost about 200 us, nearly all of it in 19x19 calls; compiled, the same
 arithmetic is a few microseconds. The functions are ordinary Python too: with
-NUMBA_DISABLE_JIT=1 they run uncompiled (slowly) and give the same numbers.
+NUMBA_DISABLE_JIT=1 they run uncompiled (slowly; the EKF's unit tests pass so).
 
 Compiled at import for the one signature each declares, and cached beside this file
 (``__pycache__``): the first import of a fresh install compiles (about 2 s; ``make``
