@@ -275,7 +275,9 @@ class Commander:
                thrust_share: float | None = None, setpoints_streaming: bool = False) -> None:
         """Landed detection, auto-disarm, offboard loss, end of takeoff.
 
-        reference: the navigator's reference this frame (FlatOutput or None).
+        reference: the reference flown last (FlatOutput or None; the flight core gives
+        the frame before's: this update may switch the source, and the new one starts
+        from where the old one was).
         thrust_share: the collective thrust last commanded over hover thrust (None:
         unknown; then only the height tells a landing).
         setpoints_streaming: an offboard setpoint came within offboard_loss_s (the

@@ -184,7 +184,7 @@ class Snapshot:
     """What the flight core did with one sensor frame: plain data for telemetry and logs.
 
     time_s [s, simulated]; estimate: StateEstimate (None before the first frame);
-    reference: the navigator's FlatOutput flown this frame (None when disarmed or idle);
+    reference: the navigator's FlatOutput this frame (None when disarmed);
     mode: the FlightMode; landed_state: MAV_LANDED_STATE; home_m [m, local ENU];
     origin: the estimator's geodetic origin (lat, lon [deg], alt [m AMSL]) or None;
     gps, battery: the newest fix and battery sample (None: none yet); throttle: mean

@@ -108,9 +108,7 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
     flown = False              # the mission was started (armed once)
     nan3 = (math.nan,) * 3
     while sim.frame * FRAME_S < end_s - 1e-9:
-        frame = None
-        for datagram in sim.datagrams():
-            frame = decoder.decode(datagram) or frame
+        frame = decoder.decode(sim.frame_datagram())   # the datagram the server sends
         if gps_filter is not None and frame.gps is not None:
             frame = replace(frame, gps=gps_filter(frame.gps))
         t = frame.imu.time_s

@@ -23,11 +23,15 @@ tuples; floats are the float32 values as Python floats, as pymavlink gives them.
 """
 from __future__ import annotations
 
-import binascii
 import struct
 from collections import namedtuple
 from collections.abc import Iterable, Sequence
 from operator import itemgetter
+
+# MAVLink's checksum, CRC-16/MCRF4XX (X.25: poly 0x1021 reflected, init 0xFFFF, no final
+# xor), continued from `crc`: crc16(data, crc) -> int. fastcrc is a pinned dependency
+# of the project (pymavlink uses it too): one C call.
+from fastcrc.crc16 import mcrf4xx as crc16
 
 __all__ = [
     "HEARTBEAT", "HIL_ACTUATOR_CONTROLS", "HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION",
@@ -47,28 +51,6 @@ HIL_SENSOR = 107
 HIL_GPS = 113
 HIL_STATE_QUATERNION = 115
 BATTERY_STATUS = 147
-
-# --- CRC-16/MCRF4XX (X.25): poly 0x1021 reflected, init 0xFFFF, no final xor ----------
-
-_REVERSE = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-
-
-def _crc16_hqx(data, crc: int = 0xFFFF) -> int:
-    """MCRF4XX from the stdlib's CRC-CCITT (binascii.crc_hqx, unreflected): a reflected
-    CRC is the unreflected one over bit-reversed bytes, with the register reversed on
-    the way in and out."""
-    rev = _REVERSE
-    c = binascii.crc_hqx(bytes(data).translate(rev), (rev[crc & 0xFF] << 8) | rev[crc >> 8])
-    return (rev[c & 0xFF] << 8) | rev[c >> 8]
-
-
-try:  # a pinned dependency of the project (pymavlink uses it too): one C call, ~2x faster
-    from fastcrc.crc16 import mcrf4xx as _crc16_fast
-except ImportError:  # pragma: no cover - the stdlib path is tested on its own
-    _crc16_fast = None
-
-#: crc16(data, crc=0xFFFF) -> int: MAVLink's checksum, continued from `crc`.
-crc16 = _crc16_fast or _crc16_hqx
 
 # --- the messages: wire (size-sorted) struct, crc_extra, fields in XML order -----------
 

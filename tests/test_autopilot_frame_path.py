@@ -55,11 +55,8 @@ def rig(monkeypatch):
     def frames(n, received_ns=None):
         out = []
         for _ in range(n):
-            frame = None
-            for datagram in sim.datagrams():
-                frame = decoder.decode(datagram, received_ns or time.perf_counter_ns()) \
-                    or frame
-            out.append(frame)
+            out.append(decoder.decode(sim.frame_datagram(),
+                                      received_ns or time.perf_counter_ns()))
             sim.advance()
         return out
 

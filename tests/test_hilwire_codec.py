@@ -151,15 +151,13 @@ def reframe(packet: bytes, payload: bytes | None = None, flags: int | None = Non
 
 def test_crc_matches_the_crc16_mcrf4xx_check_value():
     # GIVEN the catalogue's check input for CRC-16/MCRF4XX, WHEN checksummed,
-    # THEN both implementations give its check value 0x6F91
-    assert codec._crc16_hqx(b"123456789") == 0x6F91
+    # THEN it gives its check value 0x6F91
     assert codec.crc16(b"123456789", 0xFFFF) == 0x6F91
 
 
-@pytest.mark.parametrize("impl", ["stdlib crc_hqx", "codec crc16"])
-def test_crc_equals_pymavlinks_pure_python_x25crc_on_random_data(impl):
+def test_crc_equals_pymavlinks_pure_python_x25crc_on_random_data():
     # GIVEN random byte strings of 0..300 bytes and random running CRC values
-    crc = codec._crc16_hqx if impl == "stdlib crc_hqx" else codec.crc16
+    crc = codec.crc16
     rng = random.Random(7)
     for _ in range(2000):
         data = rng.randbytes(rng.randint(0, 300))
@@ -231,18 +229,6 @@ def test_a_value_out_of_range_raises_like_pymavlink_and_uses_no_sequence_number(
     assert enc.heartbeat(2, 12, 0, 0, 4)[4] == 1
     with pytest.raises(ValueError):
         Encoder(256, 1)
-
-
-def test_stdlib_crc_path_frames_the_same_bytes(monkeypatch):
-    # GIVEN the codec without fastcrc (its stdlib fallback)
-    monkeypatch.setattr(codec, "crc16", codec._crc16_hqx)
-    values = random_fields(mavlink.MAVLink_hil_sensor_message, random.Random(3), 0.0)
-    # WHEN it encodes and decodes THEN bytes and fields are pymavlink's
-    packet = Encoder(1, 51).hil_sensor(*values)
-    assert packet == pymavlink_packet(mavlink.MAVLink_hil_sensor_message, values, 0, 1, 51)
-    [(mid, fields)] = Decoder().parse(packet)
-    assert_same_fields(fields, mavlink.MAVLink(None).decode(bytearray(packet)),
-                       mavlink.MAVLink_hil_sensor_message)
 
 
 # ---------------------------------------------------------------- decoding
