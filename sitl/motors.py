@@ -23,6 +23,9 @@ class MotorModel:
         paper's idealised reversible actuators.
     dt_s : physics step [s]; the decay factors for a full and a half step are precomputed
         because RK4 needs the rotor speed at the middle of the step too.
+
+    The plant's integrator (``sitl.dynamics.rk4_steps``) applies them: the command
+    clamped into [omega_min, omega_max], then c + (omega - c) decay at each stage.
     """
 
     __slots__ = ("omega_min_rad_s", "omega_max_rad_s", "decay_full", "decay_half")
@@ -36,23 +39,3 @@ class MotorModel:
             self.decay_half = math.exp(-0.5 * dt_s / time_constant_s)
         else:
             self.decay_full = self.decay_half = 0.0
-
-    def clamp(self, omega_cmd_rad_s) -> list[float]:
-        """Commands saturated to what the motors can reach [rad/s], as plain floats.
-
-        (A numpy scalar let into the state would make every later RK4 step ~5x slower.)
-        """
-        lo, hi = self.omega_min_rad_s, self.omega_max_rad_s
-        return [lo if w < lo else (hi if w > hi else float(w)) for w in omega_cmd_rad_s]
-
-    def stage_speeds(self, omega_rad_s, omega_cmd_rad_s):
-        """Rotor speeds at the start, middle and end of a step, for clamped commands.
-
-        Instantaneous motors (time constant 0) are at their command for the whole step.
-        """
-        if self.decay_full == 0.0:
-            return omega_cmd_rad_s, omega_cmd_rad_s, omega_cmd_rad_s
-        dh, df = self.decay_half, self.decay_full
-        half = [c + (w - c) * dh for w, c in zip(omega_rad_s, omega_cmd_rad_s)]
-        full = [c + (w - c) * df for w, c in zip(omega_rad_s, omega_cmd_rad_s)]
-        return omega_rad_s, half, full

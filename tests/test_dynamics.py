@@ -126,7 +126,9 @@ def test_motor_lag_reaches_63_percent_after_one_time_constant():
 
 def test_rotor_command_saturates_at_max_and_zero():
     motors = MotorModel(0.0, 877.0, DT)  # instantaneous, so the speed is the clamp
-    assert motors.clamp([1000.0, -5.0, 877.0, 300.0]) == [877.0, 0.0, 877.0, 300.0]
+    _, w = rk4_step(hover_state((0, 0, 5.0)), [0.0] * 4, [1000.0, -5.0, 877.0, 300.0], DT,
+                    C, motors)
+    assert w == [877.0, 0.0, 877.0, 300.0]
     _, w = rk4_step(hover_state((0, 0, 5.0)), [0.0] * 4, [2000.0] * 4, DT, C, motors)
     assert w == [877.0] * 4
 

@@ -5,8 +5,8 @@ sensors, encode, socket, truth) as JSON at exit, and the simulator's CPU per fra
 (a loaded 2-core machine): the file's shape, its counts on the simulated clock, and that
 the stages account for the frames' wall time are.
 
-The speed work must not change the physics: the written-out RK4 step is held bit for
-bit to the textbook step built from ``state_derivative`` and the motor model.
+The speed work must not change the physics: the compiled RK4 is held bit for bit to
+the textbook step built from ``state_derivative`` and the motor model's lag.
 """
 from __future__ import annotations
 
@@ -146,9 +146,15 @@ def test_the_reservoir_spreads_its_samples_over_the_whole_run():
 # ------------------------------------------------------------------ the RK4 is exact
 
 def _textbook_rk4(x, omega, omega_cmd, dt, c, motors):
-    """The step as written before it was inlined: lists of derivatives per stage."""
-    cmd = motors.clamp(omega_cmd)
-    w_start, w_half, w_full = motors.stage_speeds(omega, cmd)
+    """The textbook step: four derivatives, the motors' exact lag at each stage."""
+    lo, hi = motors.omega_min_rad_s, motors.omega_max_rad_s
+    cmd = [min(max(w, lo), hi) for w in omega_cmd]
+    if motors.decay_full == 0.0:    # instantaneous motors: at the command all step long
+        w_start = w_half = w_full = cmd
+    else:                           # the exact first-order lag at 0, dt/2 and dt
+        w_start = omega
+        w_half = [c + (w - c) * motors.decay_half for w, c in zip(omega, cmd)]
+        w_full = [c + (w - c) * motors.decay_full for w, c in zip(omega, cmd)]
 
     def deriv_at(k, h, w):
         return state_derivative([xi + h * ki for xi, ki in zip(x, k)], w, c)
@@ -192,7 +198,7 @@ def _motors(kind: str) -> MotorModel:
 
 
 @pytest.mark.parametrize("motor_kind", ["lagged", "instant", "reversible"])
-def test_the_written_out_rk4_step_is_the_textbook_step_bit_for_bit(motor_kind):
+def test_the_compiled_rk4_step_is_the_textbook_step_bit_for_bit(motor_kind):
     # GIVEN the paper's vehicle, motors with lag, without, and reversible (the paper's
     # idealised actuators), and 5000 random cases (5000: a one-ulp slip in a small term
     # is often absorbed by the sum it joins, so many states are needed to see one)
