@@ -76,7 +76,8 @@ class Autopilot:
         self.params = ParamServer(self.gcs.mav, cfg.param_defaults, cfg.params_persisted,
                                   save=cfg.params_path, is_armed=lambda: self.core.commander.armed)
         self.core = FlightCore(cfg.vehicle, cfg.controller, cfg.estimator, self.params.values)
-        self.missions = MissionServer(self.gcs.mav, system_id=cfg.system_id)
+        self.missions = MissionServer(self.gcs.mav, system_id=cfg.system_id,
+                                      feasibility=self.core.commander.mission_problem)
         self.cycles = CycleHistogram()
         self.load = CycleLoad(FRAME_BUDGET_US)
         self.publisher = TelemetryPublisher(self.gcs.mav, cfg.system_id, self.missions,
@@ -119,13 +120,15 @@ class Autopilot:
         while self.running:
             now = time.monotonic()
             cmd = self.core.commander
-            state = (cmd.armed, cmd.mode)
+            state = (cmd.armed, cmd.mode, cmd.system_status)
             if now >= next_heartbeat or state != self._announced_state:
-                # 1 Hz on the wall clock, and at once when arming or mode change, so a
-                # ground station sees it without waiting a second (many sim seconds).
+                # 1 Hz on the wall clock, and at once when arming, mode or system status
+                # change (a failsafe), so a ground station sees it without waiting a
+                # second (many sim seconds).
                 self._announced_state = state
                 self.sim.send_heartbeat()
-                self.gcs.send(telemetry.heartbeat(self.gcs.mav, cmd.mode.custom_mode, cmd.armed))
+                self.gcs.send(telemetry.heartbeat(self.gcs.mav, cmd.mode.custom_mode, cmd.armed,
+                                                  cmd.system_status))
                 next_heartbeat = now + HEARTBEAT_PERIOD_S
             self._idle_from_ns = time.perf_counter_ns()
             frames = self.sim.receive(0.05)
@@ -173,7 +176,9 @@ class Autopilot:
             self.last_frame_usec = frame.time_usec
             if frame.imu is None:
                 # Refused samples (not finite): answered with the last command so that a
-                # lockstep simulator steps on; nothing is estimated or controlled on them.
+                # lockstep simulator steps on; nothing is estimated or controlled on them,
+                # but the failsafes see the IMU gone (core.no_imu).
+                self.core.no_imu(frame, time.monotonic())
                 self._answer_again(frame)
                 continue
             t0 = time.perf_counter_ns()

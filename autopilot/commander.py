@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
+from autopilot.failsafe import Action, Condition, FailsafeMonitor, FailsafeSettings, Situation
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode, mode_from_custom
@@ -54,6 +55,16 @@ class CommanderSettings:
     preflight_disarm_s: float = 10.0    # armed on the ground without taking off (COM_DISARM_PRFLT)
     offboard_loss_s: float = 1.0        # no setpoint this long: leave offboard (COM_OF_LOSS_T);
                                         # timed by the caller on the wall clock (link liveness)
+    failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
+
+
+#: Modes that fly to or hold a position: refused while the position is lost (PX4's mode
+#: requirements); Land (then a descent) and Altitude need only the height.
+_NEEDS_POSITION = frozenset((FlightMode.POSCTL, FlightMode.OFFBOARD, FlightMode.AUTO_TAKEOFF,
+                             FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
+                             FlightMode.AUTO_RTL))
+_FAILSAFE_MODES = {Action.HOLD: FlightMode.AUTO_LOITER, Action.RETURN: FlightMode.AUTO_RTL,
+                   Action.LAND: FlightMode.AUTO_LAND, Action.DESCEND: FlightMode.AUTO_LAND}
 
 
 class Commander:
@@ -91,6 +102,11 @@ class Commander:
         self._streaming = False              # the caller's judgement: one came within
                                              # offboard_loss_s (wall clock, link liveness)
         self._armed_at: float | None = None  # arming time while not yet airborne [s]
+        self.failsafe = FailsafeMonitor(settings.failsafe)
+        self.failsafe_action: Action | None = None  # the action in force (None: none, or
+                                                    # the pilot took over since)
+        self.descending = False      # landing without position: no horizontal feedback
+        self.terminated = False      # flight terminated: no arming until a restart
 
     # -- what the rest of the autopilot reads -------------------------------------
     @property
@@ -116,6 +132,16 @@ class Commander:
     def say(self, severity: int, text: str) -> None:
         self.status.append((severity, text))
 
+    @property
+    def system_status(self) -> int:
+        """HEARTBEAT's MAV_STATE: terminated, critical while a failsafe condition beyond a
+        warning holds (or its action is in force), else active when armed, standby."""
+        if self.terminated:
+            return MAV.MAV_STATE_FLIGHT_TERMINATION
+        if self.failsafe_action is not None or self.failsafe.active - {Condition.BATTERY_LOW}:
+            return MAV.MAV_STATE_CRITICAL
+        return MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
+
     # -- commands -------------------------------------------------------------------
     def handle_command(self, command: int, params: list[float], t_s: float) -> int:
         """Act on one command; returns its MAV_RESULT."""
@@ -130,8 +156,12 @@ class Commander:
         }.get(command)
         if handler is None:
             return MAV.MAV_RESULT_UNSUPPORTED
+        mode_before = self.mode
         try:
-            return handler(params, t_s)
+            result = handler(params, t_s)
+            if result == MAV.MAV_RESULT_ACCEPTED and self.mode is not mode_before:
+                self.failsafe_action = None    # the pilot took over from the failsafe
+            return result
         except InvalidParam as bad:
             # MAV_RESULT_DENIED: supported, but invalid parameters (the MAVLink spec)
             self.say(MAV.MAV_SEVERITY_WARNING, f"Command {command} denied: {bad}")
@@ -148,6 +178,13 @@ class Commander:
     def arm(self, t_s: float) -> int:
         if self.armed:
             return MAV.MAV_RESULT_ACCEPTED
+        if self.terminated:
+            self.say(MAV.MAV_SEVERITY_CRITICAL, "Arming denied: flight terminated, restart")
+            return MAV.MAV_RESULT_DENIED
+        refusal = self.failsafe.arming_refusal()
+        if refusal is not None:
+            self.say(MAV.MAV_SEVERITY_CRITICAL, f"Arming denied: {refusal}")
+            return MAV.MAV_RESULT_TEMPORARILY_REJECTED
         est = self._estimate
         if est is None or not est.healthy:
             self.say(MAV.MAV_SEVERITY_CRITICAL, "Arming denied: estimate not healthy yet")
@@ -157,6 +194,9 @@ class Commander:
             return MAV.MAV_RESULT_DENIED
         self.armed = True
         self._armed_at = t_s
+        self.failsafe.reset_flight()
+        self.failsafe_action = None
+        self.descending = False
         self.nav.set_home(est.position_m)
         self.home_set = True
         self.say(MAV.MAV_SEVERITY_INFO, f"Armed (estimator {self.estimator_name})")
@@ -172,6 +212,8 @@ class Commander:
             return MAV.MAV_RESULT_DENIED
         self.armed = False
         self._armed_at = None
+        self.descending = False
+        self.failsafe_action = None
         self.say(MAV.MAV_SEVERITY_INFO, "Disarmed" + (f" ({reason})" if reason else ""))
         if self.mode in (FlightMode.AUTO_MISSION, FlightMode.AUTO_LAND, FlightMode.AUTO_RTL,
                          FlightMode.AUTO_TAKEOFF):
@@ -204,10 +246,37 @@ class Commander:
             return MAV.MAV_RESULT_DENIED  # a known command with a mode we do not fly
         return self.set_mode(mode, t_s)
 
+    def terminate(self, t_s: float, text: str) -> None:
+        """Flight termination: motors off and disarmed now, in the air or not; no arming
+        until the autopilot restarts (MAV_CMD_DO_FLIGHTTERMINATION's meaning)."""
+        self.say(MAV.MAV_SEVERITY_EMERGENCY, text)
+        if self.armed:
+            self.on_ground = True    # falling, not flying: nothing is controlled any more
+            self.disarm(t_s, force=True, reason="flight terminated")
+        self.terminated = True
+
+    def mission_problem(self, items) -> tuple[int, int, str] | None:
+        """Why `items` cannot be flown from home, inside the geofence:
+        (seq, MAV_MISSION_RESULT, status text) of the first bad item; None when they
+        can, or when home is not known yet (then checked again at the mission's start)."""
+        if self.origin is None or not self.home_set or not items:
+            return None
+        fs = self.settings.failsafe
+        return self.make_executor(items, self.origin, self.nav.home_m).problem(
+            fs.fence_horizontal_m, fs.fence_vertical_m)
+
     def set_mode(self, mode: FlightMode, t_s: float) -> int:
+        if self.descending and mode in _NEEDS_POSITION:
+            self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: no position")
+            return MAV.MAV_RESULT_DENIED
         if mode is FlightMode.AUTO_MISSION and not self.mission_items:
             self.say(MAV.MAV_SEVERITY_WARNING, "Mission denied: no mission uploaded")
             return MAV.MAV_RESULT_DENIED
+        if mode is FlightMode.AUTO_MISSION and mode is not self.mode:
+            problem = self.mission_problem(self.mission_items)
+            if problem is not None:     # uploaded before home was known
+                self.say(MAV.MAV_SEVERITY_CRITICAL, problem[2])
+                return MAV.MAV_RESULT_DENIED
         if mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and not self.armed:
             self.say(MAV.MAV_SEVERITY_WARNING, f"{mode.label} denied: disarmed")
             return MAV.MAV_RESULT_DENIED
@@ -257,7 +326,8 @@ class Commander:
     def armable(self) -> bool:
         """Whether arming would pass its checks now (SYS_STATUS's pre-arm bit)."""
         est = self._estimate
-        return not self.armed and est is not None and est.healthy and self.on_ground
+        return (not self.armed and est is not None and est.healthy and self.on_ground
+                and not self.terminated and self.failsafe.arming_refusal() is None)
 
     # -- every cycle -------------------------------------------------------------------
     def set_origin(self, origin) -> None:
@@ -270,10 +340,13 @@ class Commander:
 
     def configure(self, settings: CommanderSettings) -> None:
         self.settings = settings
+        self.failsafe.configure(settings.failsafe)
 
     def update(self, t_s: float, estimate: StateEstimate, reference,
-               thrust_share: float | None = None, setpoints_streaming: bool = False) -> None:
-        """Landed detection, auto-disarm, offboard loss, end of takeoff.
+               thrust_share: float | None = None, setpoints_streaming: bool = False,
+               wall_s: float = 0.0, gcs_heard_wall_s: float | None = None,
+               imu_valid: bool = True, battery_remaining: float | None = None) -> None:
+        """Failsafes, landed detection, auto-disarm, offboard loss, end of takeoff.
 
         reference: the reference flown last (FlatOutput or None; the flight core gives
         the frame before's: this update may switch the source, and the new one starts
@@ -281,11 +354,22 @@ class Commander:
         thrust_share: the collective thrust last commanded over hover thrust (None:
         unknown; then only the height tells a landing).
         setpoints_streaming: an offboard setpoint came within offboard_loss_s (the
-        caller times it on the wall clock: link liveness)."""
+        caller times it on the wall clock: link liveness).
+        wall_s, gcs_heard_wall_s: the wall clock now and when a ground station's HEARTBEAT
+        last came (None: never) [s]; imu_valid: this frame carried a finite IMU sample;
+        battery_remaining: the newest charge reading [0..1] (None: none): the failsafes'
+        inputs (`autopilot.failsafe`)."""
         self._estimate = estimate
         self._streaming = setpoints_streaming
-        if not estimate.healthy:
-            return
+        situation = Situation(t_s, wall_s, gcs_heard_wall_s, self.armed,
+                              self.armed and not self.on_ground,
+                              self.mode is FlightMode.AUTO_MISSION, imu_valid, estimate,
+                              tuple(self.nav.home_m) if self.home_set else None,
+                              battery_remaining)
+        for trigger in self.failsafe.update(situation):
+            self._act(trigger, t_s)
+        if not imu_valid or not (estimate.healthy or (self.descending and self.armed)):
+            return      # nothing new to judge the flight on (a stale or invalid estimate)
         self.nav.observe(estimate.position_m)
         if self.mode is FlightMode.OFFBOARD and not setpoints_streaming:
             self.say(MAV.MAV_SEVERITY_WARNING, "Offboard setpoints lost: position hold")
@@ -324,7 +408,10 @@ class Commander:
         ref_on_ground = reference is not None \
             and reference.position_m[2] <= self.nav.home_m[2] + 1e-3
         down = height_lp < LANDED_HEIGHT_M or thrust_lp < LANDED_THRUST_SHARE
-        if ref_on_ground and down and abs(vz_lp) < LANDED_VZ_M_S and vxy_lp < LANDED_VXY_M_S:
+        # Without position the horizontal velocity is dead-reckoned: it drifts, and is
+        # no sign of flight.
+        drifting_ok = self.descending or vxy_lp < LANDED_VXY_M_S
+        if ref_on_ground and down and abs(vz_lp) < LANDED_VZ_M_S and drifting_ok:
             if self._still_since is None:
                 self._still_since = t_s
             elif t_s - self._still_since >= LANDED_TIME_S:
@@ -334,6 +421,24 @@ class Commander:
         else:
             self._still_since = None
 
+
+    def _act(self, trigger, t_s: float) -> None:
+        """Carry out a failsafe that has just begun: say it, then its mode change (unless
+        an action at least as strong is already in force) or the termination."""
+        self.say(trigger.severity, trigger.text)
+        action = trigger.action
+        if action is Action.WARN or not self.armed:
+            return
+        if action is Action.TERMINATE:
+            self.terminate(t_s, "Flight terminated: motors off")
+            return
+        if self.failsafe_action is not None and self.failsafe_action >= action:
+            return
+        if action is Action.DESCEND:
+            self.descending = True
+        self.failsafe_action = action
+        # Already in that mode (landing when the position goes): it flies on as it is.
+        self.set_mode(_FAILSAFE_MODES[action], t_s)
 
     def _low_pass(self, t_s: float, values: tuple) -> tuple:
         """First-order low-pass with time constant LANDED_FILTER_S."""

@@ -26,6 +26,7 @@ from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
 from autopilot.estimation.select import EstimatorConfig, make_estimator
+from autopilot.failsafe import Condition
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import SensorFrame, Snapshot, StateEstimate
 from autopilot.mission.executor import MissionExecutor
@@ -73,6 +74,7 @@ class FlightCore:
         self._reached: tuple = ()
         self._mission_complete = False           # the last mission flown ran to its end
         self._setpoint_wall_s = -math.inf        # when the last offboard setpoint came
+        self._gcs_heard_wall_s: float | None = None   # a ground station's last HEARTBEAT
 
     def _make_executor(self, items, origin, home_m):
         return MissionExecutor(items, origin, home_m, parameters.mission_defaults(self._values))
@@ -113,6 +115,24 @@ class FlightCore:
         t = frame.imu.time_s
         estimate = self.estimator.estimate() if flown_on is None else flown_on
         self._estimate = estimate
+        self._update_commander(t, estimate, wall_s, True)
+        self.command = self._rotor_command(t, estimate)
+        self._mission_events(t)
+        return self.command
+
+    def no_imu(self, frame: SensorFrame, wall_s: float) -> tuple[float, ...]:
+        """A frame whose IMU sample was refused (not finite): nothing is estimated or
+        flown on it, but the failsafes see it (the attitude is lost after
+        ``failsafe.IMU_LOSS_S``); the command stays the last one, or off once the flight
+        is terminated."""
+        self._update_commander(frame.time_usec * 1e-6, self.estimator.estimate(), wall_s,
+                               False)
+        if not self.commander.armed:
+            self.command, self.saturated = _OFF, False
+        return self.command
+
+    def _update_commander(self, t: float, estimate: StateEstimate, wall_s: float,
+                          imu_valid: bool) -> None:
         cmd = self.commander
         if cmd.origin is None and self.estimator.origin is not None:
             cmd.set_origin(self.estimator.origin)
@@ -120,10 +140,9 @@ class FlightCore:
         streaming = wall_s - self._setpoint_wall_s <= cmd.settings.offboard_loss_s
         cmd.update(t, estimate, self._reference,
                    None if mix is None else
-                   float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming)
-        self.command = self._rotor_command(t, estimate)
-        self._mission_events(t)
-        return self.command
+                   float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming,
+                   wall_s, self._gcs_heard_wall_s, imu_valid,
+                   None if self._battery is None else self._battery.remaining_frac)
 
     def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
         cmd = self.commander
@@ -140,10 +159,13 @@ class FlightCore:
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
         x = estimate.state_vector()
-        if cmd.on_ground:
+        if cmd.on_ground or cmd.descending:
             # Spooled up but not yet airborne: horizontal position and velocity are not
             # fed back, as PX4 does until lift-off. The ground holds the vehicle, and a
             # horizontal error there only tilts it over its legs (0.3 m tipped one over).
+            # Landing without position (a failsafe): the dead-reckoned horizontal state
+            # drifts, and holding it would fly the vehicle after the drift; level, it
+            # comes down where it is.
             x[0:2], x[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
         mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp))
         if mixed.saturated:
@@ -174,7 +196,14 @@ class FlightCore:
             est.sensor_health(t) if self._estimate is not None else None, self._gps,
             self._battery, sum(self.command) / 4.0,
             None if mission is None else mission.current_seq, self._reached, state, mode,
-            self.saturated, self.saturated_cycles / self.armed_cycles if self.armed_cycles else 0.0)
+            self.saturated, self.saturated_cycles / self.armed_cycles if self.armed_cycles else 0.0,
+            cmd.system_status, self._fence_status())
+
+    def _fence_status(self) -> tuple[bool, bool]:
+        """(the geofence has a limit, it is not breached)."""
+        fs = self.commander.settings.failsafe
+        return (fs.fence_horizontal_m > 0 or fs.fence_vertical_m > 0,
+                Condition.GEOFENCE not in self.commander.failsafe.active)
 
     def _mission_status(self) -> tuple[int, int]:
         """MISSION_CURRENT's (mission_state, mission_mode)."""
@@ -195,6 +224,11 @@ class FlightCore:
     def handle_command(self, command: int, params: list[float]) -> int:
         """A flight command (arm, takeoff, modes, ...): its MAV_RESULT."""
         return self.commander.handle_command(command, params, self.time_s)
+
+    def gcs_heartbeat(self, wall_s: float) -> None:
+        """A ground station's HEARTBEAT came at `wall_s` [s, wall clock] (the datalink's
+        liveness, COM_DL_LOSS_T)."""
+        self._gcs_heard_wall_s = wall_s
 
     def offboard_setpoint(self, setpoint, wall_s: float) -> None:
         """A parsed offboard setpoint, received at `wall_s` [s, wall clock]."""

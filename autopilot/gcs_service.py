@@ -50,6 +50,7 @@ class GcsService:
         self._handlers = {
             "COMMAND_LONG": self._command, "COMMAND_INT": self._command,
             "SET_POSITION_TARGET_LOCAL_NED": self._offboard_setpoint,
+            "HEARTBEAT": self._heartbeat,
         }
 
     def serve(self, wall_s: float) -> None:
@@ -123,6 +124,13 @@ class GcsService:
                 self.core.replace_mission(event.items, event.current_seq)
             elif isinstance(event, CurrentRequested):
                 self.core.set_current_item(event.seq)
+
+    def _heartbeat(self, link, msg, wall_s: float) -> None:
+        """A ground station's HEARTBEAT keeps the datalink alive (COM_DL_LOSS_T). As PX4
+        counts it: only from MAV_TYPE_GCS (a vehicle's or a camera's says nothing about
+        the operator's link)."""
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self.core.gcs_heartbeat(wall_s)
 
     # -- offboard ------------------------------------------------------------------------
     def _offboard_setpoint(self, link, msg, wall_s: float) -> None:

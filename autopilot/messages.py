@@ -192,7 +192,8 @@ class Snapshot:
     mission_reached: items reached this frame (events, each reported once);
     mission_state, mission_mode: MISSION_CURRENT's fields; saturated: the mixer had to
     desaturate this frame's command; saturated_fraction: of the armed control cycles,
-    those it had to.
+    those it had to; system_status: HEARTBEAT's MAV_STATE (a failsafe makes it
+    CRITICAL); fence: (enabled, not breached) for SYS_STATUS's geofence bit.
     """
 
     time_s: float
@@ -215,3 +216,5 @@ class Snapshot:
     mission_mode: int
     saturated: bool
     saturated_fraction: float
+    system_status: int
+    fence: tuple[bool, bool]

@@ -203,6 +203,7 @@ _SENSOR_BITS = (("gyro", mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO),
                 ("gps", mavlink.MAV_SYS_STATUS_SENSOR_GPS))
 _AHRS = mavlink.MAV_SYS_STATUS_AHRS
 _BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+_GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 def _sensor_bits(sensors: SensorHealth) -> int:
@@ -211,7 +212,8 @@ def _sensor_bits(sensors: SensorHealth) -> int:
 
 def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
                battery: BatterySample | None = None, drop_rate_comm: int = 0,
-               armable: bool = False, load_permille: int = 0):
+               armable: bool = False, load_permille: int = 0,
+               fence: tuple[bool, bool] = (False, True)):
     """SYS_STATUS: which sensors and controllers are present, enabled and healthy.
 
     Parameters
@@ -239,12 +241,19 @@ def sys_status(mav, sensors: SensorHealth | None, healthy: bool, armed: bool,
         and enabled always, as PX4 reports it; MAVSDK's ``is_armable`` reads it).
     load_permille : int
         The control cycle's share of its frame budget [permille, 0..1000].
+    fence : (bool, bool)
+        The geofence has a limit (MAV_SYS_STATUS_GEOFENCE present and enabled), and is
+        not breached (healthy).
     """
     control = _CONTROL if armed else 0
     sensor_health = (_SENSORS if healthy else 0) if sensors is None else _sensor_bits(sensors)
     present = _SENSORS | _CONTROL | _AHRS | _PREARM
     enabled = _SENSORS | _AHRS | _PREARM | control
     health = sensor_health | _CONTROL | (_AHRS if healthy else 0) | (_PREARM if armable else 0)
+    if fence[0]:
+        present |= _GEOFENCE
+        enabled |= _GEOFENCE
+        health |= _GEOFENCE if fence[1] else 0
     voltage_mv, current_ca, remaining = _UINT16_MAX, -1, -1
     if battery is not None:
         present |= _BATTERY
@@ -398,9 +407,11 @@ def extended_sys_state(mav, landed_state: int):
     return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state)
 
 
-def heartbeat(mav, custom_mode: int, armed: bool):
+def heartbeat(mav, custom_mode: int, armed: bool, system_status: int | None = None):
+    """HEARTBEAT; system_status: MAV_STATE (None: active when armed, else standby)."""
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
         mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+    state = system_status if system_status is not None else (
+        mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
     return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
                                 base, custom_mode, state)

@@ -38,7 +38,8 @@ def _cycle_stats(mav, s: Snapshot, p: "TelemetryPublisher"):
 
 
 STREAMS = {
-    "HEARTBEAT": lambda mav, s, p: telemetry.heartbeat(mav, s.mode.custom_mode, s.armed),
+    "HEARTBEAT": lambda mav, s, p: telemetry.heartbeat(mav, s.mode.custom_mode, s.armed,
+                                                       s.system_status),
     "ATTITUDE": _with_estimate(lambda mav, s, p: telemetry.attitude(mav, s.estimate)),
     "ATTITUDE_QUATERNION": _with_estimate(
         lambda mav, s, p: telemetry.attitude_quaternion(mav, s.estimate)),
@@ -56,7 +57,7 @@ STREAMS = {
         else telemetry.battery_status(mav, s.battery),
     "SYS_STATUS": _with_estimate(lambda mav, s, p: telemetry.sys_status(
         mav, s.sensors, s.estimate.healthy, s.armed, s.battery, armable=s.armable,
-        load_permille=p.load.permille)),
+        load_permille=p.load.permille, fence=s.fence)),
     "EXTENDED_SYS_STATE": lambda mav, s, p: telemetry.extended_sys_state(mav, s.landed_state),
     "HOME_POSITION": lambda mav, s, p: None if not s.home_set or s.origin is None
         else telemetry.home_position(mav, s.origin, s.home_m, s.time_s),

@@ -60,7 +60,8 @@ def _f32(x):
 # -- the table ------------------------------------------------------------------------------
 def test_names_fit_param_id_are_unique_and_few():
     names = [s.name for s in PARAMS]
-    assert len(set(names)) == len(names) <= 40
+    # Few: every ground station downloads them all on connecting (42 with the failsafes)
+    assert len(set(names)) == len(names) <= 64
     assert all(len(n) <= 16 and n.isascii() and n == n.upper() for n in names)
     assert all(spec(n) is PARAMS[i] for i, n in enumerate(names))
     with pytest.raises(KeyError):
@@ -311,10 +312,20 @@ def test_persisted_values_override_the_defaults(tmp_path):
 
 def test_status_texts_fit_50_characters():
     for s in PARAMS:
-        assert s.check(s.minimum + 1.0) is None
-        reasons = [s.check(v) for v in (-1.2345678e38, 1.2345678e38, math.nan)]
+        assert s.check(DEFAULTS[s.name]) is None
+        reasons = [s.check(v) for v in (-1.2345678e38, 1.2345678e38, math.nan,
+                                        s.minimum + 0.123456)]
         assert reasons[0] and reasons[2]
         assert all(len(r) <= 50 for r in reasons if r)
+
+
+def test_an_enumeration_takes_only_its_values():
+    # GIVEN PX4's COM_LOW_BAT_ACT, whose values are 0, 2, 3 (1 was removed from PX4)
+    s = spec("COM_LOW_BAT_ACT")
+    # THEN 0, 2, 3 pass; 1 and a fraction in range are refused, naming what is allowed
+    assert [s.check(v) for v in (0.0, 2.0, 3.0)] == [None, None, None]
+    assert s.check(1.0) == "COM_LOW_BAT_ACT: 1 not one of 0,2,3"
+    assert s.check(2.5) == "COM_LOW_BAT_ACT: 2.5 not one of 0,2,3"
 
 
 # -- the file -------------------------------------------------------------------------------

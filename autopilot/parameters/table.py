@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Literal, Mapping, NamedTuple
 
 from autopilot.commander import CommanderSettings
+from autopilot.failsafe import FailsafeSettings
 from autopilot.config import ConfigError, Limits, lookup, number, read_toml
 from autopilot.control.config import Q_LIMITS, R_LIMITS, RATE_LIMITS, ControllerConfig
 from autopilot.mission.executor import MissionDefaults
@@ -67,6 +68,7 @@ class ParamSpec:
     applies: Applies
     default: float | FromConfig
     exclusive_minimum: bool = False    # True: the value must be strictly above `minimum`
+    allowed: tuple[int, ...] | None = None   # an enumeration: only these values
 
     def __post_init__(self) -> None:
         if not _NAME.fullmatch(self.name):
@@ -86,6 +88,11 @@ class ParamSpec:
             return f"{self.name}: {_num(value)} below min {_num(self.minimum)}"
         if value > self.maximum:
             return f"{self.name}: {_num(value)} above max {_num(self.maximum)}"
+        if self.allowed is not None and value not in self.allowed:
+            a = self.allowed
+            consecutive = a == tuple(range(a[0], a[-1] + 1))
+            return f"{self.name}: {_num(value)} not one of " + (
+                f"{a[0]}..{a[-1]}" if consecutive and len(a) > 3 else ",".join(map(str, a)))
         return None
 
     def limits(self, key: str) -> Limits:
@@ -162,6 +169,55 @@ PARAMS: tuple[ParamSpec, ...] = (
               "Offboard: no setpoint for this long (wall clock: it is the link's liveness) "
               "is a setpoint loss (CommanderSettings.offboard_loss_s)", "live",
               CommanderSettings.offboard_loss_s, exclusive_minimum=True),
+    # The failsafes (autopilot/failsafe.py): PX4's names, meanings and ranges.
+    ParamSpec("COM_DL_LOSS_T", "s", 5.0, 300.0,
+              "No ground-station HEARTBEAT this long (wall clock) after one was seen is a "
+              "datalink loss (FailsafeSettings.datalink_loss_s)", "live",
+              FailsafeSettings.datalink_loss_s),
+    ParamSpec("NAV_DLL_ACT", "", 0, 3,
+              "Datalink loss in the air: 0 warn only, 1 Hold, 2 Return, 3 Land", "live",
+              FailsafeSettings.datalink_action, allowed=(0, 1, 2, 3)),
+    ParamSpec("COM_DLL_EXCEPT", "", 0, 7,
+              "Datalink loss exceptions, a bitmask: bit 0 a mission flies on (bits 1, 2, "
+              "PX4's offboard and hold, are accepted and ignored)", "live",
+              FailsafeSettings.datalink_exceptions, allowed=tuple(range(8))),
+    ParamSpec("BAT_LOW_THR", "", 0.12, 0.5,
+              "Battery charge at which a warning is said (share of full)", "live",
+              FailsafeSettings.battery_low),
+    ParamSpec("BAT_CRIT_THR", "", 0.05, 0.5,
+              "Battery charge at which COM_LOW_BAT_ACT acts; arming refused at or below it",
+              "live", FailsafeSettings.battery_critical),
+    ParamSpec("BAT_EMERGEN_THR", "", 0.03, 0.5,
+              "Battery charge at which the vehicle lands where it is", "live",
+              FailsafeSettings.battery_emergency),
+    ParamSpec("COM_LOW_BAT_ACT", "", 0, 3,
+              "Battery failsafe: 0 warn only, 2 Land at critical, 3 Return at critical and "
+              "Land at emergency (PX4's values; 1 is not one)", "live",
+              FailsafeSettings.low_battery_action, allowed=(0, 2, 3)),
+    ParamSpec("COM_POS_FS_DELAY", "s", 1.0, 100.0,
+              "Position invalid this long in the air: land on the barometric height",
+              "live", FailsafeSettings.position_loss_s),
+    ParamSpec("GF_MAX_HOR_DIST", "m", 0.0, 10000.0,
+              "Geofence: the largest horizontal distance from home; 0 off. Mission items "
+              "beyond it are refused at upload", "live", FailsafeSettings.fence_horizontal_m),
+    ParamSpec("GF_MAX_VER_DIST", "m", 0.0, 10000.0,
+              "Geofence: the largest height above home; 0 off. Mission items above it are "
+              "refused at upload", "live", FailsafeSettings.fence_vertical_m),
+    ParamSpec("GF_ACTION", "", 0, 5,
+              "Geofence breach: 0 none, 1 warn, 2 Hold, 3 Return, 4 terminate, 5 Land",
+              "live", FailsafeSettings.fence_action, allowed=(0, 1, 2, 3, 4, 5)),
+    ParamSpec("FD_FAIL_R", "deg", 0.0, 180.0,
+              "Failure detector: roll beyond this for FD_FAIL_R_TTRI terminates the flight "
+              "(motors off); 0 off", "live", FailsafeSettings.fail_roll_deg),
+    ParamSpec("FD_FAIL_P", "deg", 0.0, 180.0,
+              "Failure detector: pitch beyond this for FD_FAIL_P_TTRI terminates the flight "
+              "(motors off); 0 off", "live", FailsafeSettings.fail_pitch_deg),
+    ParamSpec("FD_FAIL_R_TTRI", "s", 0.02, 5.0,
+              "Failure detector: how long the roll must stay beyond FD_FAIL_R", "live",
+              FailsafeSettings.fail_roll_s),
+    ParamSpec("FD_FAIL_P_TTRI", "s", 0.02, 5.0,
+              "Failure detector: how long the pitch must stay beyond FD_FAIL_P", "live",
+              FailsafeSettings.fail_pitch_s),
 )
 
 _BY_NAME = {s.name: s for s in PARAMS}
@@ -176,6 +232,14 @@ _MISSION = {"RTL_RETURN_ALT": "rtl_altitude_m", "MPC_XY_CRUISE": "cruise_speed_m
             "MPC_Z_V_AUTO_UP": "climb_rate_m_s", "MPC_LAND_SPEED": "land_rate_m_s"}
 _COMMANDER = {"COM_DISARM_LAND": "auto_disarm_s", "COM_DISARM_PRFLT": "preflight_disarm_s",
               "COM_OF_LOSS_T": "offboard_loss_s"}
+_FAILSAFE = {"COM_DL_LOSS_T": "datalink_loss_s", "NAV_DLL_ACT": "datalink_action",
+             "COM_DLL_EXCEPT": "datalink_exceptions", "BAT_LOW_THR": "battery_low",
+             "BAT_CRIT_THR": "battery_critical", "BAT_EMERGEN_THR": "battery_emergency",
+             "COM_LOW_BAT_ACT": "low_battery_action", "COM_POS_FS_DELAY": "position_loss_s",
+             "GF_MAX_HOR_DIST": "fence_horizontal_m", "GF_MAX_VER_DIST": "fence_vertical_m",
+             "GF_ACTION": "fence_action", "FD_FAIL_R": "fail_roll_deg",
+             "FD_FAIL_P": "fail_pitch_deg", "FD_FAIL_R_TTRI": "fail_roll_s",
+             "FD_FAIL_P_TTRI": "fail_pitch_s"}
 
 
 def spec(name: str) -> ParamSpec:
@@ -238,4 +302,6 @@ def mission_defaults(values: Mapping[str, float]) -> MissionDefaults:
 
 
 def commander_settings(values: Mapping[str, float]) -> CommanderSettings:
-    return replace(CommanderSettings(), **_fields(values, _COMMANDER))
+    """CommanderSettings (and its FailsafeSettings) from `values`."""
+    return replace(CommanderSettings(), **_fields(values, _COMMANDER),
+                   failsafe=replace(FailsafeSettings(), **_fields(values, _FAILSAFE)))

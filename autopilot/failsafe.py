@@ -1,0 +1,300 @@
+# failsafe.py - what goes wrong in flight, and what the vehicle does about it (no I/O)
+"""The failsafe conditions and their actions, PX4's parameters and meanings.
+
+Each frame the flight core gives `FailsafeMonitor.update` a `Situation` (the estimate,
+the battery, the link's liveness, where home is); the monitor says which conditions hold
+(`active`) and returns the ones that have just begun, each with the action its
+parameters choose. The commander carries an action out as a mode change the ground
+station sees (Hold, Return, Land), the same mode a pilot could pick, and a pilot may
+pick another afterwards, as PX4 allows (a condition that persists does not fire again;
+one that gets worse does). Flight termination is the exception: motors off, disarmed,
+and no arming until the autopilot restarts.
+
+Conditions (all timed on the simulated clock but for the datalink, which is a link's
+liveness and so a wall-clock matter):
+
+- datalink: a ground station's HEARTBEAT was seen, then none for ``COM_DL_LOSS_T`` s ->
+  ``NAV_DLL_ACT`` (0 off, 1 Hold, 2 Return, 3 Land); ``COM_DLL_EXCEPT`` bit 0: a
+  mission flies on.
+- battery: charge at or below ``BAT_LOW_THR`` warns; ``BAT_CRIT_THR`` ->
+  ``COM_LOW_BAT_ACT`` (0 warn, 2 Land, 3 Return at critical and Land at emergency);
+  ``BAT_EMERGEN_THR`` -> Land (unless the action is 0). A battery state once reached is
+  kept for the flight (a pack does not recharge; a sagging voltage that recovers under
+  a lighter load must not toggle it).
+- position: the estimate's position is not valid (no GPS in use) for
+  ``COM_POS_FS_DELAY`` s -> Land without position: descend on the barometric height,
+  level, heading held (PX4's Descend).
+- geofence: farther than ``GF_MAX_HOR_DIST`` from home horizontally or
+  ``GF_MAX_VER_DIST`` above it (0: that limit off) -> ``GF_ACTION`` (0 none, 1 warn,
+  2 Hold, 3 Return, 4 terminate, 5 Land).
+- estimator: no finite IMU sample for ``IMU_LOSS_S``, or a non-finite estimate: with no
+  attitude no mode can fly the vehicle, so flight termination (PX4 too has no fallback
+  without attitude); a non-finite position alone: Land without position.
+- attitude (PX4's failure detector): roll beyond ``FD_FAIL_R`` for ``FD_FAIL_R_TTRI`` s
+  or pitch beyond ``FD_FAIL_P`` for ``FD_FAIL_P_TTRI`` s -> flight termination: a
+  flipped or crashed vehicle never sits with its rotors running. PX4 guards this with
+  the circuit breaker CBRK_FLIGHTTERM (off by default there); here it is on, since the
+  simulator cannot be hurt and a tumbling vehicle under power is the worst outcome.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from autopilot.links.mavlink import mavlink
+from autopilot.messages import StateEstimate
+
+__all__ = ["Action", "Condition", "FailsafeSettings", "Situation", "Trigger",
+           "FailsafeMonitor", "IMU_LOSS_S"]
+
+IMU_LOSS_S = 0.2      # no finite IMU sample this long: the attitude is unknown [s]
+
+
+class Action(enum.IntEnum):
+    """What a failsafe does, in increasing severity (a weaker one never replaces a
+    stronger one in force)."""
+
+    WARN = 0
+    HOLD = 1
+    RETURN = 2
+    LAND = 3
+    DESCEND = 4        # land without position: level, baro height, heading held
+    TERMINATE = 5
+
+
+class Condition(enum.Enum):
+    DATALINK = "datalink lost"
+    BATTERY_LOW = "battery low"
+    BATTERY_CRITICAL = "battery critical"
+    BATTERY_EMERGENCY = "battery emergency"
+    POSITION = "position lost"
+    GEOFENCE = "geofence breached"
+    ESTIMATOR = "estimator failed"
+    ATTITUDE = "attitude failure"
+
+
+@dataclass(frozen=True)
+class FailsafeSettings:
+    """The failsafe parameters (PX4's names in the comments; defaults PX4's unless said)."""
+
+    datalink_loss_s: float = 10.0          # COM_DL_LOSS_T [s, wall clock]
+    datalink_action: int = 2               # NAV_DLL_ACT: DESIGN's default Return (PX4: 0)
+    datalink_exceptions: int = 0           # COM_DLL_EXCEPT: bit 0 mission continues
+    battery_low: float = 0.15              # BAT_LOW_THR [0..1]
+    battery_critical: float = 0.07         # BAT_CRIT_THR
+    battery_emergency: float = 0.05        # BAT_EMERGEN_THR
+    low_battery_action: int = 3            # COM_LOW_BAT_ACT (PX4: 0, warn only)
+    position_loss_s: float = 1.0           # COM_POS_FS_DELAY [s]
+    fence_horizontal_m: float = 0.0        # GF_MAX_HOR_DIST [m], 0: off
+    fence_vertical_m: float = 0.0          # GF_MAX_VER_DIST [m], 0: off
+    fence_action: int = 1                  # GF_ACTION
+    fail_roll_deg: float = 60.0            # FD_FAIL_R [deg], 0: off
+    fail_pitch_deg: float = 60.0           # FD_FAIL_P [deg], 0: off
+    fail_roll_s: float = 0.3               # FD_FAIL_R_TTRI [s]
+    fail_pitch_s: float = 0.3              # FD_FAIL_P_TTRI [s]
+
+
+_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND}
+_FENCE_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMINATE,
+                  5: Action.LAND}
+
+
+@dataclass(frozen=True)
+class Situation:
+    """What the failsafes look at in one frame.
+
+    t_s: simulated time [s]; wall_s: wall clock now [s, monotonic]; gcs_heard_wall_s:
+    when a ground station's HEARTBEAT last came [s, wall clock], None: never;
+    in_air: armed and not on the ground; in_mission: Mission mode; imu_valid: the frame
+    carried a finite IMU sample; home_m: home [m, local ENU] (None: not set);
+    battery_remaining: charge left [0..1] (None or NaN: no battery monitor).
+    """
+
+    t_s: float
+    wall_s: float
+    gcs_heard_wall_s: float | None
+    armed: bool
+    in_air: bool
+    in_mission: bool
+    imu_valid: bool
+    estimate: StateEstimate | None
+    home_m: tuple | None
+    battery_remaining: float | None
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """A condition that has just begun, what to do about it, and what to say."""
+
+    condition: Condition
+    action: Action
+    severity: int        # MAV_SEVERITY of the STATUSTEXT
+    text: str            # at most 50 characters (STATUSTEXT)
+
+
+class FailsafeMonitor:
+    """Tracks the conditions frame by frame; see the module docstring."""
+
+    def __init__(self, settings: FailsafeSettings = FailsafeSettings()):
+        self.settings = settings
+        self.active: set[Condition] = set()
+        self._since: dict = {}   # when a timed condition (or a tilt axis) began [s]
+        self._battery_level = 0                    # 0 ok, 1 low, 2 critical, 3 emergency
+        self._imu_valid_s: float | None = None     # the last finite IMU sample [s]
+
+    def configure(self, settings: FailsafeSettings) -> None:
+        self.settings = settings
+
+    def reset_flight(self) -> None:
+        """A new flight (armed): timers restart; the battery's level is kept."""
+        self._since.clear()
+        self.active &= {Condition.BATTERY_LOW, Condition.BATTERY_CRITICAL,
+                        Condition.BATTERY_EMERGENCY}
+
+    def arming_refusal(self) -> str | None:
+        """Why arming must be refused now (a condition holds), or None."""
+        for condition in (Condition.ESTIMATOR, Condition.ATTITUDE, Condition.BATTERY_CRITICAL,
+                          Condition.BATTERY_EMERGENCY, Condition.GEOFENCE):
+            if condition in self.active:
+                return condition.value
+        return None
+
+    def update(self, s: Situation) -> list[Trigger]:
+        """The conditions at `s`; returns those that began now, with their actions."""
+        before = set(self.active)
+        triggers: list[Trigger] = []
+        self._datalink(s, triggers)
+        self._battery(s, triggers)
+        est = s.estimate
+        if s.imu_valid:
+            self._imu_valid_s = s.t_s
+        attitude_known = (self._imu_valid_s is not None and s.t_s - self._imu_valid_s < IMU_LOSS_S
+                          and est is not None and all(map(math.isfinite, est.euler_rad)))
+        position_finite = est is not None and all(map(math.isfinite, (*est.position_m,
+                                                                     *est.velocity_m_s)))
+        self._hold(Condition.ESTIMATOR, self._imu_valid_s is not None
+                   and (not attitude_known or not position_finite), s, triggers,
+                   Action.TERMINATE if not attitude_known else Action.DESCEND,
+                   mavlink.MAV_SEVERITY_EMERGENCY if not attitude_known
+                   else mavlink.MAV_SEVERITY_CRITICAL,
+                   "Estimator failed: no attitude, terminating" if not attitude_known
+                   else "Estimator failed: landing without position")
+        self._position(s, triggers, position_finite)
+        self._geofence(s, triggers, position_finite)
+        if attitude_known:
+            self._attitude(s, triggers)
+        new = self.active - before
+        return [t for t in triggers if t.condition in new]
+
+    # -- one condition each ----------------------------------------------------------
+    def _hold(self, condition: Condition, holds: bool, s: Situation, triggers: list,
+              action: Action, severity: int, text: str, after_s: float = 0.0) -> None:
+        """`condition` is active once `holds` has been true for `after_s` [s]."""
+        if not holds:
+            self._since.pop(condition, None)
+            self.active.discard(condition)
+            return
+        since = self._since.setdefault(condition, s.t_s)
+        if s.t_s - since >= after_s - 1e-9 and condition not in self.active:
+            self.active.add(condition)
+            triggers.append(Trigger(condition, action, severity, text))
+
+    def _datalink(self, s: Situation, triggers: list) -> None:
+        c = self.settings
+        action = _DLL_ACTIONS.get(int(c.datalink_action))
+        lost = (s.gcs_heard_wall_s is not None
+                and s.wall_s - s.gcs_heard_wall_s > c.datalink_loss_s)
+        if action is not None and s.in_mission and int(c.datalink_exceptions) & 1:
+            action = None          # COM_DLL_EXCEPT: the mission flies on
+        text = "Datalink lost" + (f": {action.name.lower()}" if action and s.in_air else "")
+        self._hold(Condition.DATALINK, lost, s, triggers,
+                   action if action is not None and s.in_air else Action.WARN,
+                   mavlink.MAV_SEVERITY_CRITICAL, text)
+
+    def _battery(self, s: Situation, triggers: list) -> None:
+        c = self.settings
+        r = s.battery_remaining
+        if r is None or not math.isfinite(r):
+            return
+        level = 3 if r <= c.battery_emergency else 2 if r <= c.battery_critical \
+            else 1 if r <= c.battery_low else 0
+        if level <= self._battery_level:
+            return                 # a pack does not recharge in flight: levels only rise
+        self._battery_level = level
+        act = int(c.low_battery_action)
+        pct = f"{r * 100:.0f}%"
+        for lv, condition in ((1, Condition.BATTERY_LOW), (2, Condition.BATTERY_CRITICAL),
+                              (3, Condition.BATTERY_EMERGENCY)):
+            if level >= lv and condition not in self.active:
+                self.active.add(condition)
+        if level == 1:
+            triggers.append(Trigger(Condition.BATTERY_LOW, Action.WARN,
+                                    mavlink.MAV_SEVERITY_WARNING, f"Battery low: {pct}"))
+        elif level == 2:
+            action = {2: Action.LAND, 3: Action.RETURN}.get(act, Action.WARN)
+            word = {Action.LAND: ", landing", Action.RETURN: ", returning"}.get(action, "")
+            triggers.append(Trigger(Condition.BATTERY_CRITICAL,
+                                    action if s.in_air else Action.WARN,
+                                    mavlink.MAV_SEVERITY_CRITICAL,
+                                    f"Battery critical: {pct}{word if s.in_air else ''}"))
+        else:
+            action = Action.LAND if act in (2, 3) else Action.WARN
+            triggers.append(Trigger(Condition.BATTERY_EMERGENCY,
+                                    action if s.in_air else Action.WARN,
+                                    mavlink.MAV_SEVERITY_EMERGENCY,
+                                    f"Battery emergency: {pct}"
+                                    + (", landing" if action is Action.LAND and s.in_air
+                                       else "")))
+
+    def _position(self, s: Situation, triggers: list, position_finite: bool) -> None:
+        est = s.estimate
+        lost = s.in_air and position_finite and est is not None and not est.healthy
+        self._hold(Condition.POSITION, lost, s, triggers, Action.DESCEND,
+                   mavlink.MAV_SEVERITY_CRITICAL, "Position lost: landing on baro height",
+                   after_s=self.settings.position_loss_s)
+
+    def _geofence(self, s: Situation, triggers: list, position_finite: bool) -> None:
+        c = self.settings
+        est = s.estimate
+        breach = ""
+        if s.home_m is not None and position_finite and est is not None and est.healthy:
+            dx, dy = est.position_m[0] - s.home_m[0], est.position_m[1] - s.home_m[1]
+            dz = est.position_m[2] - s.home_m[2]
+            if c.fence_horizontal_m > 0 and math.hypot(dx, dy) > c.fence_horizontal_m:
+                breach = f"{math.hypot(dx, dy):.0f} m from home"
+            elif c.fence_vertical_m > 0 and dz > c.fence_vertical_m:
+                breach = f"{dz:.0f} m above home"
+        action = _FENCE_ACTIONS.get(int(c.fence_action))
+        holds = bool(breach) and action is not None
+        if holds and not s.in_air:
+            action = Action.WARN
+        self._hold(Condition.GEOFENCE, holds, s, triggers, action or Action.WARN,
+                   mavlink.MAV_SEVERITY_CRITICAL, f"Geofence: {breach}")
+
+    def _attitude(self, s: Situation, triggers: list) -> None:
+        """Tilted beyond a limit: armed, for its trigger time -> terminate; disarmed, it
+        only refuses arming (a vehicle on its side must not spin up)."""
+        c = self.settings
+        roll, pitch, _ = s.estimate.euler_rad
+        tilted = False
+        for limit_deg, angle, after_s, axis in ((c.fail_roll_deg, roll, c.fail_roll_s, "roll"),
+                                                (c.fail_pitch_deg, pitch, c.fail_pitch_s,
+                                                 "pitch")):
+            beyond = limit_deg > 0 and abs(math.degrees(angle)) > limit_deg
+            tilted = tilted or beyond
+            if not (beyond and s.armed):
+                self._since.pop(axis, None)
+                continue
+            since = self._since.setdefault(axis, s.t_s)
+            if s.t_s - since >= after_s - 1e-9 and Condition.ATTITUDE not in self.active:
+                self.active.add(Condition.ATTITUDE)
+                triggers.append(Trigger(Condition.ATTITUDE, Action.TERMINATE,
+                                        mavlink.MAV_SEVERITY_EMERGENCY,
+                                        f"Attitude failure: {axis} "
+                                        f"{math.degrees(angle):.0f} deg, terminating"))
+        if not s.armed:
+            if tilted:
+                self.active.add(Condition.ATTITUDE)
+            else:
+                self.active.discard(Condition.ATTITUDE)

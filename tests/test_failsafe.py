@@ -1,0 +1,268 @@
+"""The failsafe monitor (autopilot/failsafe.py) and the commander carrying its actions out:
+each condition against its PX4 parameter's threshold and timing, the action its
+parameters choose, the pilot's override, arming refusals, flight termination."""
+import dataclasses
+import math
+
+import pytest
+
+from autopilot.commander import Commander, CommanderSettings
+from autopilot.failsafe import (IMU_LOSS_S, Action, Condition, FailsafeMonitor,
+                                FailsafeSettings, Situation)
+from autopilot.links.mavlink import mavlink as M
+from autopilot.messages import StateEstimate
+from autopilot.modes import FlightMode
+from autopilot.navigator import Navigator, NavigatorSettings
+
+NAN = float("nan")
+DT = 0.004                  # one simulator frame [s]
+
+
+def estimate(t=0.0, position=(0.0, 0.0, 5.0), euler=(0.0, 0.0, 0.0), healthy=True):
+    return StateEstimate(t, position, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), euler,
+                         (0.0, 0.0, 0.0), healthy)
+
+
+def situation(t=0.0, *, wall=None, heard=None, armed=True, in_air=True, mission=False,
+              imu=True, est=None, battery=None, home=(0.0, 0.0, 0.0)):
+    return Situation(t, t if wall is None else wall, heard, armed, in_air, mission, imu,
+                     est if est is not None else estimate(t), home, battery)
+
+
+def run(monitor, t0, t1, est_at=None, **kw):
+    """Frames from t0 to t1 [s] (the estimate est_at(t)); every trigger seen, with the
+    frame time it came at."""
+    seen = []
+    for k in range(round((t1 - t0) / DT) + 1):
+        t = t0 + k * DT
+        est = est_at(t) if est_at is not None else None
+        seen += [(t, tr) for tr in monitor.update(situation(t, est=est, **kw))]
+    return seen
+
+
+# -- datalink ---------------------------------------------------------------------------
+def test_datalink_loss_after_com_dl_loss_t_returns_and_regaining_clears_it():
+    m = FailsafeMonitor()          # COM_DL_LOSS_T 10 s, NAV_DLL_ACT 2 (Return)
+    # GIVEN no ground station ever heard: no loss, however long
+    assert m.update(situation(100.0, wall=100.0)) == []
+    # WHEN one was heard at wall 0: still fine at exactly 10 s, lost just after
+    assert m.update(situation(1.0, wall=10.0, heard=0.0)) == []
+    (trigger,) = m.update(situation(1.1, wall=10.01, heard=0.0))
+    assert (trigger.condition, trigger.action) == (Condition.DATALINK, Action.RETURN)
+    assert trigger.text == "Datalink lost: return" and len(trigger.text) <= 50
+    # THEN it fires once while it lasts, clears when a heartbeat comes, fires again
+    assert m.update(situation(1.2, wall=20.0, heard=0.0)) == []
+    assert m.update(situation(1.3, wall=20.1, heard=20.0)) == [] and not m.active
+    assert len(m.update(situation(1.4, wall=30.2, heard=20.0))) == 1
+
+
+@pytest.mark.parametrize("act, action", [(0, Action.WARN), (1, Action.HOLD), (3, Action.LAND)])
+def test_nav_dll_act_chooses_the_action(act, action):
+    m = FailsafeMonitor(FailsafeSettings(datalink_action=act))
+    (trigger,) = m.update(situation(wall=11.0, heard=0.0))
+    assert trigger.action is action
+
+
+def test_com_dll_except_bit_0_lets_a_mission_fly_on_and_on_the_ground_it_only_warns():
+    m = FailsafeMonitor(FailsafeSettings(datalink_exceptions=1))
+    (trigger,) = m.update(situation(wall=11.0, heard=0.0, mission=True))
+    assert trigger.action is Action.WARN
+    m = FailsafeMonitor()
+    (trigger,) = m.update(situation(wall=11.0, heard=0.0, in_air=False))
+    assert trigger.action is Action.WARN
+
+
+# -- battery ----------------------------------------------------------------------------
+def test_battery_levels_warn_return_and_land_and_never_go_back():
+    m = FailsafeMonitor()          # 0.15 / 0.07 / 0.05, COM_LOW_BAT_ACT 3
+    assert m.update(situation(battery=0.151)) == []
+    (low,) = m.update(situation(battery=0.15))
+    (crit,) = m.update(situation(battery=0.07))
+    # a sagging voltage that recovers under a lighter load changes nothing
+    assert m.update(situation(battery=0.2)) == []
+    (emergency,) = m.update(situation(battery=0.05))
+    assert [(t.condition, t.action) for t in (low, crit, emergency)] == [
+        (Condition.BATTERY_LOW, Action.WARN), (Condition.BATTERY_CRITICAL, Action.RETURN),
+        (Condition.BATTERY_EMERGENCY, Action.LAND)]
+    assert crit.text == "Battery critical: 7%, returning"
+    assert m.arming_refusal() == "battery critical"
+
+
+@pytest.mark.parametrize("act, critical, emergency", [
+    (0, Action.WARN, Action.WARN), (2, Action.LAND, Action.LAND)])
+def test_com_low_bat_act_chooses_the_actions(act, critical, emergency):
+    m = FailsafeMonitor(FailsafeSettings(low_battery_action=act))
+    (c,) = m.update(situation(battery=0.06))
+    (e,) = m.update(situation(battery=0.01))
+    assert (c.action, e.action) == (critical, emergency)
+
+
+def test_a_battery_without_a_charge_reading_is_no_condition():
+    m = FailsafeMonitor()
+    assert m.update(situation(battery=NAN)) == [] and m.update(situation(battery=None)) == []
+
+
+# -- position ---------------------------------------------------------------------------
+def test_position_invalid_for_com_pos_fs_delay_lands_without_position():
+    m = FailsafeMonitor()          # COM_POS_FS_DELAY 1 s
+    seen = run(m, 0.0, 2.0, est_at=lambda t: estimate(t, healthy=False))
+    (t, trigger), = seen
+    assert t == pytest.approx(1.0, abs=DT / 2)
+    assert (trigger.condition, trigger.action) == (Condition.POSITION, Action.DESCEND)
+    # a valid position clears it, and the next loss waits its full delay again
+    m.update(situation(2.1))
+    assert Condition.POSITION not in m.active
+    assert run(m, 2.2, 3.1, est_at=lambda t: estimate(t, healthy=False)) == []
+
+
+def test_position_loss_on_the_ground_is_no_condition():
+    m = FailsafeMonitor()
+    assert run(m, 0.0, 3.0, in_air=False, est_at=lambda t: estimate(t, healthy=False)) == []
+
+
+# -- geofence ---------------------------------------------------------------------------
+@pytest.mark.parametrize("where, breach", [((30.0, 40.0, 5.0), False), ((30.0, 40.1, 5.0), True),
+                                           ((0.0, 0.0, 20.0), False), ((0.0, 0.0, 20.1), True)])
+def test_geofence_limits_are_distances_from_home(where, breach):
+    m = FailsafeMonitor(FailsafeSettings(fence_horizontal_m=50.0, fence_vertical_m=15.0,
+                                         fence_action=3))
+    # home at 5 m up (the estimator's frame): 20.1 m is 15.1 m above it
+    seen = m.update(situation(est=estimate(position=where), home=(0.0, 0.0, 5.0)))
+    assert [t.action for t in seen] == ([Action.RETURN] if breach else [])
+
+
+def test_geofence_off_by_default_and_gf_action_0_does_nothing():
+    far = estimate(position=(1e4, 0.0, 500.0))
+    assert FailsafeMonitor().update(situation(est=far)) == []
+    m = FailsafeMonitor(FailsafeSettings(fence_horizontal_m=50.0, fence_action=0))
+    assert m.update(situation(est=far)) == []
+
+
+# -- the failure detector -----------------------------------------------------------------
+@pytest.mark.parametrize("axis", [0, 1])
+def test_roll_or_pitch_beyond_60_deg_for_0_3_s_terminates(axis):
+    m = FailsafeMonitor()          # FD_FAIL_R/P 60 deg, FD_FAIL_R/P_TTRI 0.3 s
+    tilted = [0.0, 0.0, 0.0]
+    tilted[axis] = math.radians(61.0)
+    # a 0.2 s excursion, back level, another 0.2 s: the timer restarts, nothing fires
+    assert run(m, 0.0, 0.2, est_at=lambda t: estimate(t, euler=tuple(tilted))) == []
+    m.update(situation(0.204))
+    assert run(m, 0.208, 0.4, est_at=lambda t: estimate(t, euler=tuple(tilted))) == []
+    m.update(situation(0.404))
+    (t, trigger), = run(m, 1.0, 2.0, est_at=lambda t: estimate(t, euler=tuple(tilted)))
+    assert t == pytest.approx(1.3, abs=DT / 2)
+    assert (trigger.condition, trigger.action) == (Condition.ATTITUDE, Action.TERMINATE)
+    assert trigger.severity == M.MAV_SEVERITY_EMERGENCY
+    assert trigger.text == f"Attitude failure: {('roll', 'pitch')[axis]} 61 deg, terminating"
+
+
+def test_a_tilted_vehicle_on_the_ground_refuses_arming_without_a_trigger():
+    m = FailsafeMonitor()
+    on_side = estimate(euler=(math.radians(90.0), 0.0, 0.0))
+    assert m.update(situation(armed=False, in_air=False, est=on_side)) == []
+    assert m.arming_refusal() == "attitude failure"
+    m.update(situation(armed=False, in_air=False))
+    assert m.arming_refusal() is None
+
+
+# -- the estimator ------------------------------------------------------------------------
+def test_no_imu_for_imu_loss_s_terminates_a_non_finite_position_descends():
+    m = FailsafeMonitor()
+    m.update(situation(0.0))
+    # GIVEN IMU samples refused from t = 0.004 on
+    seen = run(m, DT, 1.0, imu=False)
+    (t, trigger), = seen
+    assert t == pytest.approx(IMU_LOSS_S, abs=DT / 2)
+    assert (trigger.condition, trigger.action) == (Condition.ESTIMATOR, Action.TERMINATE)
+    m = FailsafeMonitor()
+    (trigger,) = m.update(situation(est=estimate(position=(NAN, 0.0, 5.0))))
+    assert (trigger.condition, trigger.action) == (Condition.ESTIMATOR, Action.DESCEND)
+
+
+# -- the commander carries them out ----------------------------------------------------------
+def commander_in_flight(**failsafe):
+    settings = CommanderSettings(failsafe=FailsafeSettings(**failsafe))
+    c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None,
+                  settings=settings)
+    c.set_origin((47.397742, 8.545594, 488.0))
+    c.update(0.0, estimate(0.0, position=(0.0, 0.0, 0.0)), None)
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [NAN] * 6, 0.0) == \
+        M.MAV_RESULT_ACCEPTED
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 7, 0.0)
+    c.update(3.0, estimate(3.0), c.nav.advance(3.0), 1.0)
+    assert not c.on_ground
+    return c
+
+
+def test_a_failsafe_is_a_mode_change_the_pilot_can_override_until_it_gets_worse():
+    c = commander_in_flight()
+    # WHEN the battery goes critical: Return, said, and the heartbeat says CRITICAL
+    c.update(3.1, estimate(3.1), c.nav.advance(3.1), 1.0, battery_remaining=0.06)
+    assert c.mode is FlightMode.AUTO_RTL and c.failsafe_action is Action.RETURN
+    assert (M.MAV_SEVERITY_CRITICAL, "Battery critical: 6%, returning") in c.status
+    assert c.system_status == M.MAV_STATE_CRITICAL
+    # THEN the pilot may pick Hold instead, and the same condition does not fire again
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [1, 4, 3, NAN, NAN, NAN, NAN], 3.2) == \
+        M.MAV_RESULT_ACCEPTED
+    assert c.mode is FlightMode.AUTO_LOITER and c.failsafe_action is None
+    c.update(3.3, estimate(3.3), c.nav.advance(3.3), 1.0, battery_remaining=0.06)
+    assert c.mode is FlightMode.AUTO_LOITER
+    # AND when it gets worse (emergency) it lands
+    c.update(3.4, estimate(3.4), c.nav.advance(3.4), 1.0, battery_remaining=0.04)
+    assert c.mode is FlightMode.AUTO_LAND
+
+
+def test_a_weaker_failsafe_never_replaces_a_stronger_one_in_force():
+    c = commander_in_flight()
+    c.update(3.1, estimate(3.1), c.nav.advance(3.1), 1.0, battery_remaining=0.04)
+    assert c.mode is FlightMode.AUTO_LAND
+    # the datalink goes while landing: Return would fly away from the landing spot
+    c.update(3.2, estimate(3.2), c.nav.advance(3.2), 1.0, wall_s=20.0, gcs_heard_wall_s=0.0)
+    assert c.mode is FlightMode.AUTO_LAND
+    assert (M.MAV_SEVERITY_CRITICAL, "Datalink lost: return") in c.status
+
+
+def test_termination_cuts_the_motors_in_flight_and_refuses_arming_until_a_restart():
+    c = commander_in_flight()
+    flipped = (math.radians(120.0), 0.0, 0.0)
+    for k in range(100):
+        t = 3.1 + k * DT
+        c.update(t, estimate(t, euler=flipped), c.nav.advance(t), 1.0)
+    assert not c.armed and c.terminated
+    assert c.system_status == M.MAV_STATE_FLIGHT_TERMINATION
+    assert any(sev == M.MAV_SEVERITY_EMERGENCY and "terminat" in text
+               for sev, text in c.status)
+    c.update(4.0, estimate(4.0, position=(0.0, 0.0, 0.0)), None)   # righted, on the ground
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [NAN] * 6, 4.0) == \
+        M.MAV_RESULT_DENIED
+    assert c.status[-1] == (M.MAV_SEVERITY_CRITICAL, "Arming denied: flight terminated, restart")
+
+
+def test_without_position_it_lands_level_and_refuses_the_modes_that_need_one():
+    c = commander_in_flight()
+    for k in range(300):                 # 1.2 s without position (COM_POS_FS_DELAY 1 s)
+        t = 3.1 + k * DT
+        c.update(t, estimate(t, healthy=False), c.nav.advance(t), 1.0)
+    assert c.mode is FlightMode.AUTO_LAND and c.descending
+    assert c.handle_command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, [NAN] * 7, 4.5) == \
+        M.MAV_RESULT_DENIED
+    assert c.status[-1] == (M.MAV_SEVERITY_WARNING, "AUTO.RTL denied: no position")
+    # AND it still sees the landing (height and thrust; the drifting velocity ignored)
+    for k in range(5000):                # 20 s: down from 5 m, still 1 s, disarm after 2 s
+        t = 4.5 + k * DT
+        ref = c.nav.advance(t)
+        z = max(0.0, float(ref.position_m[2]))
+        drifting = dataclasses.replace(estimate(t, position=(3.0, 0.0, z), healthy=False),
+                                       velocity_m_s=(1.5, 0.0, 0.0))
+        c.update(t, drifting, ref, 0.2 if z == 0.0 else 1.0)
+    assert c.on_ground and not c.armed
+
+
+def test_arming_names_the_condition_that_refuses_it():
+    c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None)
+    c.set_origin((47.397742, 8.545594, 488.0))
+    c.update(0.0, estimate(0.0, position=(0.0, 0.0, 0.0)), None, battery_remaining=0.06)
+    assert not c.armable
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [NAN] * 6, 0.0) == \
+        M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.status[-1] == (M.MAV_SEVERITY_CRITICAL, "Arming denied: battery critical")
