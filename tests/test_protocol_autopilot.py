@@ -417,6 +417,49 @@ def test_a_refused_upload_acks_its_error_and_keeps_the_old_mission(gcs, name):
     assert_downloaded_int(gcs.download(), OLD)
 
 
+INFEASIBLE = {
+    # name: (bad item, parameters set for the test, MAV_MISSION_RESULT, STATUSTEXT)
+    # The QGC WPL trap: a home row at 0 m AMSL, uploaded by MAVProxy as item 0, is a
+    # waypoint 488 m under the home's ground.
+    "a waypoint at 0 m AMSL": (
+        Item(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_INT, LAT, LON, 0.0), {},
+        M.MAV_MISSION_INVALID_PARAM7, "Item 1: 488 m below home, refused"),
+    "a waypoint 5 m below home": (
+        Item(M.MAV_CMD_NAV_WAYPOINT, REL, LAT, LON, -5.0), {},
+        M.MAV_MISSION_INVALID_PARAM7, "Item 1: 5 m below home, refused"),
+    # 0.001 deg of latitude is 111.2 m; with the circle's 20 m radius 131 m
+    "a circle beyond GF_MAX_HOR_DIST": (
+        Item(M.MAV_CMD_NAV_LOITER_TURNS, REL, LAT + 0.001, LON, 5.0, p1=1.0, p3=20.0),
+        {"GF_MAX_HOR_DIST": 100.0}, M.MAV_MISSION_INVALID_PARAM5_X,
+        "Item 1: 131 m from home > fence 100 m"),
+    "a waypoint above GF_MAX_VER_DIST": (
+        Item(M.MAV_CMD_NAV_WAYPOINT, REL, LAT, LON, 60.0), {"GF_MAX_VER_DIST": 50.0},
+        M.MAV_MISSION_INVALID_PARAM7, "Item 1: 60 m above home > fence 50 m"),
+}
+
+
+@pytest.mark.parametrize("name", list(INFEASIBLE))
+def test_an_item_below_ground_or_outside_the_fence_is_refused_and_the_old_mission_kept(
+        gcs, name):
+    bad, params, expected, text = INFEASIBLE[name]
+    # GIVEN an OLD mission on board and the fence parameters of the case
+    assert gcs.upload(OLD) == M.MAV_MISSION_ACCEPTED
+    for pname, value in params.items():
+        assert gcs.param_set(pname, value).param_value == value
+    try:
+        # WHEN a mission [good, BAD, good] is uploaded
+        since = time.monotonic()
+        result = gcs.upload([MISSION[0], bad, MISSION[-1]])
+        # THEN the upload ends with the result that names the field, a STATUSTEXT names
+        # the item and the figure, and the OLD mission is on board, unchanged
+        assert result == expected, name
+        assert gcs.seen_or_wait("STATUSTEXT", since, 2.0, lambda m: m.text == text), name
+        assert_downloaded_int(gcs.download(), OLD)
+    finally:
+        for pname in params:
+            gcs.param_set(pname, 0.0)
+
+
 def test_an_out_of_sequence_item_is_dropped_and_the_expected_one_re_requested(gcs):
     # GIVEN an OLD mission on board, and an upload of a new 3-item mission under way
     assert gcs.upload(OLD) == M.MAV_MISSION_ACCEPTED

@@ -66,6 +66,8 @@ __all__ = ["MissionDefaults", "MissionExecutor", "CircleInfo", "ItemWindow"]
 
 M = mavlink
 _MIN_MOVE_M = 1e-3     # a line shorter than this is not flown
+_GROUND_TOLERANCE_M = 0.5   # an item this far below home is still on its ground (GPS
+                            # altitude noise; relative 0 m items are on it exactly)
 
 
 @dataclass(frozen=True)
@@ -332,6 +334,45 @@ class MissionExecutor:
             is_here = here_allowed and (math.isnan(item.x) or math.isnan(item.y))
             e, n, u = ned_to_enu((float(item.x), float(item.y), float(item.z)))
         return (None, None, u) if is_here else (e, n, u)
+
+    # -- feasibility ----------------------------------------------------------------------
+    def problem(self, fence_horizontal_m: float = 0.0,
+                fence_vertical_m: float = 0.0) -> tuple[int, int, str] | None:
+        """The first item that cannot be flown from this home, as (seq,
+        MAV_MISSION_RESULT, a status text naming the item and the figure), or None.
+
+        An item below the home's ground (a QGC WPL home row at 0 m AMSL, uploaded by
+        MAVProxy as item 0, is one: a waypoint hundreds of metres underground) is
+        INVALID_PARAM7; with a geofence (limits > 0, as the failsafe's) an item farther
+        from home than ``fence_horizontal_m`` (a circle's centre plus its radius) is
+        INVALID_PARAM5_X, higher above it than ``fence_vertical_m`` INVALID_PARAM7.
+        LAND's altitude is not used (it lands on the home's ground), and a "here"
+        position is home's."""
+        hx, hy, hz = map(float, self.home_enu_m)
+        for item in self.items:
+            if item.command not in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TURNS,
+                                    M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND):
+                continue
+            x, y, z = self._position(item, self.home_enu_m, here_allowed=item.command in (
+                M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND))
+            height = z - hz
+            if item.command != M.MAV_CMD_NAV_LAND:
+                if height < -_GROUND_TOLERANCE_M:
+                    return (item.seq, M.MAV_MISSION_INVALID_PARAM7,
+                            f"Item {item.seq}: {-height:.0f} m below home, refused")
+                if 0 < fence_vertical_m < height:
+                    return (item.seq, M.MAV_MISSION_INVALID_PARAM7,
+                            f"Item {item.seq}: {height:.0f} m above home > fence "
+                            f"{fence_vertical_m:g} m")
+            if x is None or fence_horizontal_m <= 0:
+                continue
+            reach = math.hypot(x - hx, y - hy) + (
+                abs(item.param3) if item.command == M.MAV_CMD_NAV_LOITER_TURNS else 0.0)
+            if reach > fence_horizontal_m:
+                return (item.seq, M.MAV_MISSION_INVALID_PARAM5_X,
+                        f"Item {item.seq}: {reach:.0f} m from home > fence "
+                        f"{fence_horizontal_m:g} m")
+        return None
 
     # -- running ------------------------------------------------------------------------------
     def _require_started(self) -> Trajectory:

@@ -129,6 +129,10 @@ class MissionServer:
     item_timeout_s : resend an unanswered MISSION_REQUEST(_INT) after this long [s].
     max_retries : resends before the upload is abandoned.
     max_items : the largest mission accepted.
+    feasibility : items -> (seq, MAV_MISSION_RESULT, status text) of the first item the
+        vehicle cannot fly (below home's ground, outside the geofence), or None. A
+        complete upload it objects to is refused with that result and the text, and the
+        old mission stays.
     """
 
     #: The message types ``handle`` acts on (others give []).
@@ -139,7 +143,7 @@ class MissionServer:
 
     def __init__(self, mav, *, system_id: int | None = None, component_id: int | None = None,
                  item_timeout_s: float = ITEM_TIMEOUT_S, max_retries: int = MAX_RETRIES,
-                 max_items: int = MAX_ITEMS):
+                 max_items: int = MAX_ITEMS, feasibility=None):
         self._mav = mav
         self.system_id = int(mav.srcSystem if system_id is None else system_id)
         self.component_id = int(mav.srcComponent if component_id is None else component_id)
@@ -153,6 +157,9 @@ class MissionServer:
         self._final: _FinalAck | None = None
         self._download_partner: tuple[int, int] | None = None
         self._events: list = []
+        # items -> (seq, MAV_MISSION_RESULT, text) of the first that cannot be flown, or
+        # None (the vehicle's check: home's ground, the geofence); None: no check
+        self._feasibility = feasibility
 
     # -- state the app reads ----------------------------------------------------------
     @property
@@ -284,6 +291,10 @@ class MissionServer:
         up.retries, up.give_up_result = 0, M.MAV_MISSION_OPERATION_CANCELLED
         if up.expected < up.count:
             return [self._request(up, now_s)]
+        problem = self._feasibility(tuple(up.items)) if self._feasibility else None
+        if problem is not None:     # the old mission stays
+            bad_seq, result, text = problem
+            return [self._finish(up, seq, result), self._text(M.MAV_SEVERITY_CRITICAL, text)]
         self._replace(tuple(up.items))
         return [self._finish(up, seq, M.MAV_MISSION_ACCEPTED)]
 
