@@ -4,29 +4,33 @@
 
 Parameters set from a ground station persist in --params (default: one file per instance
 under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
-give every value the file does not."""
+give every value the file does not.
+
+One autopilot per parameter file, so one per instance: the process holds the file's lock
+(``params.txt.lock`` beside it, `autopilot.instance_lock`) from its start, before it binds
+anything; a second one exits with status 1 naming the PID that holds it. A UDP input
+(``--gcs udpin:...``) taken by another process is refused the same way."""
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 from pathlib import Path
 
-from autopilot.app import Autopilot, AutopilotConfig
-from autopilot.config import CONFIG_DIR, ConfigError
-from autopilot.control.config import load_controller
-from autopilot.control.lqr import UnstableLoopError
-from autopilot.estimation.select import ESTIMATORS, load_estimator_config
-from autopilot.links.gcs_link import default_gcs_urls
-from autopilot import parameters
-from autopilot.vehicle.params import load_vehicle
+# Only what the lock needs is imported here: the flight code (numba, scipy, pymavlink:
+# ~3 s) after it, so that a second autopilot refuses at once.
+from autopilot.config import CONFIG_DIR
+from autopilot.instance_lock import InstanceLocked, acquire, instance_state_dir
 
 
 def default_params_path(instance: int) -> Path:
     """Where instance N keeps its parameters: a per-user state folder, as a tool does."""
-    state = os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state"
-    return Path(state) / "quadpilot" / f"instance_{instance}" / "params.txt"
+    return instance_state_dir(instance) / "params.txt"
+
+
+def lock_path(params_path: Path) -> Path:
+    """The autopilot's lock: its parameter file's, beside it."""
+    return params_path.with_name(params_path.name + ".lock")
 
 
 def main(argv=None) -> int:
@@ -40,8 +44,9 @@ def main(argv=None) -> int:
     parser.add_argument("--gcs", action="append", default=None, metavar="URL",
                         help="ground-station link, any pymavlink connection string; "
                              "repeatable (default udpout:127.0.0.1:14550 and :14540+N)")
-    parser.add_argument("--estimator", choices=sorted(ESTIMATORS), default=None,
-                        help="estimator to fly on (default: estimator.toml's type)")
+    parser.add_argument("--estimator", default=None, metavar="NAME",
+                        help="estimator to fly on, ekf or complementary (default: "
+                             "estimator.toml's type)")
     parser.add_argument("--instance", type=int, default=0,
                         help="vehicle instance N: system id N+1, ports as PX4 SITL")
     parser.add_argument("--params", type=Path, default=None, metavar="FILE",
@@ -53,6 +58,28 @@ def main(argv=None) -> int:
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
     params_path = args.params or default_params_path(args.instance)
+    try:   # first: a second autopilot of this vehicle must not bind or write anything
+        lock = acquire("autopilot", args.instance, lock_path(params_path))
+    except InstanceLocked as e:
+        print(f"autopilot: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"autopilot: cannot take the lock {lock_path(params_path)}: "
+              f"{e.strerror or e}", file=sys.stderr)
+        return 1
+
+    from autopilot import parameters
+    from autopilot.app import Autopilot, AutopilotConfig
+    from autopilot.config import ConfigError
+    from autopilot.control.config import load_controller
+    from autopilot.control.lqr import UnstableLoopError
+    from autopilot.estimation.select import ESTIMATORS, load_estimator_config
+    from autopilot.links.gcs_link import default_gcs_urls
+    from autopilot.links.mavlink import PortInUse
+    from autopilot.vehicle.params import load_vehicle
+    if args.estimator is not None and args.estimator not in ESTIMATORS:
+        parser.error(f"argument --estimator: invalid choice: {args.estimator!r} "
+                     f"(choose from {', '.join(map(repr, sorted(ESTIMATORS)))})")
     persisted: dict[str, float] = {}
     if args.stage_times is not None:   # a path that cannot be written fails now, not at exit
         try:
@@ -78,6 +105,9 @@ def main(argv=None) -> int:
             param_defaults=defaults, params_persisted=persisted, params_path=params_path,
             stage_times=args.stage_times)
         autopilot = Autopilot(cfg)
+    except PortInUse as e:
+        print(f"autopilot: {e.strerror}", file=sys.stderr)
+        return 1
     except (ConfigError, UnstableLoopError, ValueError) as e:
         where = f" (with the parameters in {params_path})" if persisted else ""
         print(f"autopilot: {e}{where}", file=sys.stderr)
@@ -94,6 +124,7 @@ def main(argv=None) -> int:
         autopilot.run()
     finally:
         autopilot.close()
+        lock.release()   # after the sockets: the next autopilot finds them closed
     return 0
 
 

@@ -368,6 +368,8 @@ class Commander:
                               battery_remaining)
         for trigger in self.failsafe.update(situation):
             self._act(trigger, t_s)
+        for condition in self.failsafe.regained:   # said; the action in force goes on
+            self.say(MAV.MAV_SEVERITY_INFO, f"{condition.value.split()[0].title()} regained")
         if not imu_valid or not (estimate.healthy or (self.descending and self.armed)):
             return      # nothing new to judge the flight on (a stale or invalid estimate)
         self.nav.observe(estimate.position_m)

@@ -142,6 +142,7 @@ class FailsafeMonitor:
         self._since: dict = {}   # when a timed condition (or a tilt axis) began [s]
         self._battery_level = 0                    # 0 ok, 1 low, 2 critical, 3 emergency
         self._imu_valid_s: float | None = None     # the last finite IMU sample [s]
+        self.regained: list[Condition] = []        # the link or position back this frame
 
     def configure(self, settings: FailsafeSettings) -> None:
         self.settings = settings
@@ -185,6 +186,8 @@ class FailsafeMonitor:
         if attitude_known:
             self._attitude(s, triggers)
         new = self.active - before
+        self.regained = [c for c in (Condition.DATALINK, Condition.POSITION)
+                         if c in before and c not in self.active]
         return [t for t in triggers if t.condition in new]
 
     # -- one condition each ----------------------------------------------------------

@@ -5,6 +5,7 @@
                                      [--seed N] [--out DIR] [--mission FILE] [--timeout S]
                                      [--truth FILE] [--config DIR] [--instance N]
                                      [--hold-disarmed-after T | --no-hold]
+                                     [--sim-args "ARGS"] [--autopilot-args "ARGS"]
 
 With --spawn (the default) the script starts the simulator and the autopilot itself
 (``python -m sitl --sensors S --seed N --truth OUT/truth.csv --stage-times
@@ -20,7 +21,10 @@ the flight was held so (``deterministic``). It listens where the autopilot sends
 message it receives to OUT/flight.tlog. It first checks that the simulator's and the
 script's UDP ports are free: two flights on one machine would otherwise talk to each
 other's autopilot; run the second with --instance N (ports 4560+N and 14540+N, system
-id N+1, passed on to both children). With --connect it flies whatever autopilot sends
+id N+1, passed on to both children). ``--sim-args "ARGS"`` and ``--autopilot-args "ARGS"``
+(shell-split) are appended to the spawned simulator's and autopilot's command lines (how
+a study or a test flies a flag: ``--sim-args "--fault gps-loss@20+5"``); report.json's
+``config`` records them (``sim_args``, ``autopilot_args``). With --connect it flies whatever autopilot sends
 to URL; the truth file is then --truth (the figures that need it are null without).
 Then:
 
@@ -52,6 +56,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import sys
 import time
 import tomllib
@@ -445,10 +450,12 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     hold = [] if args.hold is None else ["--hold-disarmed-after", f"{args.hold:g}"]
     return [("sitl", [sys.executable, "-m", "sitl", *common, "--sensors", args.sensors,
                       "--seed", str(args.seed), "--truth", str(args.out / "truth.csv"),
-                      "--stage-times", str(args.out / STAGE_TIMES["sitl"]), *hold]),
+                      "--stage-times", str(args.out / STAGE_TIMES["sitl"]), *hold,
+                      *args.sim_args]),
             ("autopilot", [sys.executable, "-m", "autopilot", *common,
                            "--params", str(args.out / "params.txt"),
-                           "--stage-times", str(args.out / STAGE_TIMES["autopilot"])])]
+                           "--stage-times", str(args.out / STAGE_TIMES["autopilot"]),
+                           *args.autopilot_args])]
 
 
 def ports_in_use(instance: int) -> list[int]:
@@ -523,7 +530,23 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     hold.add_argument("--no-hold", action="store_true",
                       help="--spawn: let the simulated clock run freely (commands then take "
                            "effect on whatever frame is current: not reproducible)")
+    p.add_argument("--sim-args", default="", metavar='"ARGS"',
+                   help='--spawn: extra arguments for the simulator, split as a shell would '
+                        '(e.g. --sim-args "--fault gps-loss@20+5 --link-loss 0.05"; one flag '
+                        'alone, which argparse would take for an option, as '
+                        '--sim-args=--lockstep)')
+    p.add_argument("--autopilot-args", default="", metavar='"ARGS"',
+                   help="--spawn: extra arguments for the autopilot, split as a shell would "
+                        "(one flag alone: --autopilot-args=FLAG)")
     args = p.parse_args(argv)
+    for name in ("sim_args", "autopilot_args"):
+        try:
+            setattr(args, name, shlex.split(getattr(args, name)))
+        except ValueError as e:   # an unclosed quote
+            p.error(f"--{name.replace('_', '-')}: {e}")
+        if getattr(args, name) and args.connect is not None:
+            p.error(f"--{name.replace('_', '-')} needs --spawn: with --connect the "
+                    f"processes are already running")
     if args.laps < 1:
         p.error("--laps must be at least 1")
     if args.instance < 0:
@@ -621,6 +644,8 @@ def main(argv: Sequence[str] | None = None,
         circle = circle_spec(mission.items[mission.loiter_seq], mission.loiter_seq, telemetry.origin)
     analysis = rpt.analyse(truth, telemetry, circle)
     configs, config_notes = read_configs(args.config or CONFIG_DIR)
+    configs["sim_args"] = list(args.sim_args)          # what the children were given on top
+    configs["autopilot_args"] = list(args.autopilot_args)
     if not args.spawn:
         notes.append("--connect: seed and sensors are the running simulator's, not known here")
     report = rpt.build_report(

@@ -1,6 +1,7 @@
 # __main__.py - command line of the simulator: python -m sitl
 """``python -m sitl [--config DIR] [--speed X|--lockstep] [--sensors perfect|rtk|gps]
-[--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T] [--stage-times FILE]``
+[--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T] [--stage-times FILE]
+[--fault KIND@T[+DUR] ...] [--link-loss P] [--link-delay-ms D[:J]]``
 
 Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
 sensor frames, one datagram each (HIL_GPS, BATTERY_STATUS, HIL_SENSOR,
@@ -11,7 +12,9 @@ vehicle and its battery come from
 ``DIR/vehicle.toml`` ([paper], [motors], [airframe], [battery]), the sensors from
 ``DIR/sensors.toml``. With
 ``--hold-disarmed-after T`` (lockstep only) the clock stands still from simulated time
-T on while the autopilot is disarmed (see `sitl.server`). Logs go to stderr.
+T on while the autopilot is disarmed (see `sitl.server`). ``--fault``, ``--link-loss`` and
+``--link-delay-ms`` inject faults, seeded by ``--seed``, in simulated time (`sitl.faults`
+says what each does). Logs go to stderr.
 Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when
 the port is taken or the truth or stage-times file cannot be created, 2 for a bad command
 line or config file.
@@ -25,6 +28,7 @@ import sys
 from pathlib import Path
 
 from autopilot.config import CONFIG_DIR, ConfigError
+from sitl.faults import FaultSpecError, parse_fault, parse_link_delay, parse_link_loss
 from sitl.server import MAX_INSTANCE, ServerOptions, serve
 
 __all__ = ["main", "parse_args"]
@@ -48,6 +52,28 @@ _non_negative = _checked(float, lambda v: v >= 0.0, "a finite number >= 0")
 _instance = _checked(int, lambda v: 0 <= v <= MAX_INSTANCE,
                      f"in 0..{MAX_INSTANCE} (system id N+1 is one byte)")
 _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port in 1..65535")
+
+
+def _spec(parse):
+    """An argparse type from a `sitl.faults` parser (its FaultSpecError says why)."""
+    def typed(text: str):
+        try:
+            return parse(text)
+        except FaultSpecError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    typed.__name__ = parse.__name__   # argparse names the type in some messages
+    return typed
+
+
+_FAULT_HELP = (
+    "inject a fault, repeatable. T, DUR: simulated seconds from the clock start; active "
+    "on the frames with T <= t < T+DUR (without +DUR: to the end). KIND: gps-loss (no "
+    "HIL_GPS), gps-glitch (the GPS position jumps 20 m horizontally, on a bearing drawn "
+    "from --seed), baro-loss, mag-loss (the sensor's fields_updated bits cleared, its "
+    "fields stale), imu-nan (accel and gyro NaN), motor:I:EFF (rotor I = 1 front, 2 left, "
+    "3 back, 4 right gives EFF in [0, 1] of its thrust and reaction torque), battery:PCT "
+    "(at T the remaining charge drops to PCT %% in [0, 100]; no +DUR). E.g. "
+    "--fault gps-loss@20+5 --fault motor:1:0.6@30")
 
 
 def parse_args(argv: list[str] | None = None) -> ServerOptions:
@@ -84,6 +110,18 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                         help="at exit, write per-stage timings of the frames (dynamics, "
                              "sensors, encode, socket, truth: median, p99 [us], counts) "
                              "and the simulator's CPU per frame to this JSON file")
+    parser.add_argument("--fault", type=_spec(parse_fault), action="append", default=[],
+                        metavar="KIND@T[+DUR]", help=_FAULT_HELP)
+    parser.add_argument("--link-loss", type=_spec(parse_link_loss), default=0.0, metavar="P",
+                        help="drop each datagram on the simulator link, each way, with "
+                             "probability P in [0, 1) (seeded by --seed; counted in the exit "
+                             "line). In lockstep the resend after 20 ms carries the flight "
+                             "through (default: 0)")
+    parser.add_argument("--link-delay-ms", type=_spec(parse_link_delay), metavar="D[:J]",
+                        help="real time only (--speed): hold back each datagram on the "
+                             "simulator link, each way, by D +- J ms (uniform, seeded by "
+                             "--seed, 0 <= J <= D), order kept: a later datagram never "
+                             "overtakes an earlier one (default: none)")
     # Undocumented, for tests: a port instead of 4560 + N (parallel test runs each take a
     # free one), and the wall seconds of autopilot silence before the idle exit.
     parser.add_argument("--port", type=_port, help=argparse.SUPPRESS)
@@ -92,10 +130,17 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
     if a.hold_disarmed_after is not None and a.speed is not None:
         parser.error("--hold-disarmed-after needs lockstep: with --speed the clock follows "
                      "the wall clock and cannot be held")
+    if a.link_delay_ms is not None and a.speed is None:
+        parser.error("--link-delay-ms needs real time (--speed X): in lockstep the clock "
+                     "waits for each answer, so a delay would only slow the wall clock and "
+                     "change nothing the autopilot sees")
+    if a.seed < 0:
+        parser.error(f"--seed must be >= 0 (numpy seeds are non-negative), got {a.seed}")
     return ServerOptions(config_dir=a.config, speed=a.speed, sensors=a.sensors, seed=a.seed,
                          instance=a.instance, truth=a.truth, idle_exit_s=a.idle_exit,
                          port_override=a.port, hold_disarmed_after_s=a.hold_disarmed_after,
-                         stage_times=a.stage_times)
+                         stage_times=a.stage_times, faults=tuple(a.fault),
+                         link_loss=a.link_loss, link_delay=a.link_delay_ms)
 
 
 def main(argv: list[str] | None = None) -> int:

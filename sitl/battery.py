@@ -19,7 +19,8 @@ root is the current (`pack_current_a`). Beyond the pack's maximum power (no real
 root) the current of the maximum-power point is taken.
 
 Charge is integrated per sensor frame (`Battery.step`): consumed [mAh] = sum I dt / 3.6,
-energy [J] = sum V I dt at the terminals, remaining = initial SoC - consumed / capacity.
+energy [J] = sum V I dt at the terminals, remaining = initial SoC - consumed / capacity
+(minus the charge a ``battery:PCT`` fault took, `Battery.drop_to`).
 The rotor power that spins the rotors up (J_r w w') and any temperature effect are not
 modelled, and the battery never limits the motors: the flight is the same with or
 without it.
@@ -207,21 +208,32 @@ class Battery:
     at the start of the step, held over it).
     """
 
-    __slots__ = ("config", "cells", "consumed_mah", "energy_j", "_capacity_mah",
-                 "_inv_eff")
+    __slots__ = ("config", "cells", "consumed_mah", "energy_j", "lost_frac",
+                 "_capacity_mah", "_inv_eff")
 
     def __init__(self, config: BatteryConfig):
         self.config = config
         self.cells = int(config.cells)
         self.consumed_mah = 0.0     # charge drawn since start [mAh]
         self.energy_j = 0.0         # energy delivered at the terminals since start [J]
+        self.lost_frac = 0.0        # charge lost to a fault, not drawn (drop_to) [-]
         self._capacity_mah = config.capacity_mah
         self._inv_eff = 1.0 / config.efficiency
 
     @property
     def state_of_charge(self) -> float:
-        """Initial SoC minus the charge drawn over the capacity [-] (may go below 0)."""
-        return self.config.initial_soc - self.consumed_mah / self._capacity_mah
+        """Initial SoC minus the charge drawn over the capacity, minus what a fault took
+        (`drop_to`) [-] (may go below 0)."""
+        return self.config.initial_soc - self.consumed_mah / self._capacity_mah - self.lost_frac
+
+    def drop_to(self, remaining_frac: float) -> None:
+        """A fault (``--fault battery:PCT``): the charge left drops to `remaining_frac`
+        of the capacity (the open-circuit voltage with it) and drains on from there. The
+        charge is lost, not drawn: consumed mAh and energy stay as measured. A pack
+        already at or below `remaining_frac` is left as it is."""
+        excess = self.state_of_charge - float(remaining_frac)
+        if excess > 0.0:
+            self.lost_frac += excess
 
     @property
     def remaining_frac(self) -> float:

@@ -18,6 +18,9 @@ counter-clockwise seen from above (about +z body, FLU); that is also what the ya
 torque cQ (w2^2 + w4^2 - w1^2 - w3^2), the mixer's yaw row (-cQ for rotors 1 and 3:
 the reaction opposes the spin), implies, though the paper's text calls them clockwise.
 ``tests/test_rotor_directions.py`` holds the plant, the mixer and this text together.
+A damaged propeller (``sitl.faults``' motor fault) scales rotor i's signed square
+w_i |w_i| by its efficiency e_i in thrust and torque alike (`PlantConstants.
+set_rotor_efficiency`; e_i = 1, the default, leaves every result bit for bit the same).
 
 Ground: a flat ground at z = 0 (the home altitude). While the vehicle touches it and
 the rotors cannot lift it, the ground carries it: no acceleration, no rotation.
@@ -48,7 +51,7 @@ class PlantConstants:
     """VehicleParams flattened into the products the derivative needs."""
 
     __slots__ = ("m", "g", "cT", "dcT", "cQ", "ixx", "iyy", "izz", "drag_per_m",
-                 "a_p", "a_q", "a_r", "jr_ixx", "jr_iyy", "packed")
+                 "a_p", "a_q", "a_r", "jr_ixx", "jr_iyy", "rotor_efficiency", "packed")
 
     def __init__(self, p: VehicleParams):
         self.m, self.g = p.mass_kg, p.gravity_m_s2
@@ -61,12 +64,27 @@ class PlantConstants:
         self.a_r = (p.ixx_kg_m2 - p.iyy_kg_m2) / p.izz_kg_m2
         self.jr_ixx = p.rotor_inertia_kg_m2 / p.ixx_kg_m2
         self.jr_iyy = p.rotor_inertia_kg_m2 / p.iyy_kg_m2
+        # Each rotor's share of its thrust and reaction torque (a damaged propeller:
+        # sitl.faults' motor fault); 1.0 leaves every product bit for bit as it was.
+        self.rotor_efficiency = (1.0, 1.0, 1.0, 1.0)
         self.packed = _packed(self)   # the same, as the compiled kernels take them
+
+    def set_rotor_efficiency(self, efficiency) -> None:
+        """Rotor i (1..4 at index 0..3) gives efficiency[i] (0..1) of its thrust and
+        reaction torque from now on (the plant's derivative and `specific_force_body`)."""
+        e = tuple(float(v) for v in efficiency)
+        if len(e) != 4 or not all(0.0 <= v <= 1.0 for v in e):
+            raise ValueError(f"four rotor efficiencies in [0, 1], got {efficiency!r}")
+        self.rotor_efficiency = e
+        self.packed[_EFFICIENCY:] = e
+
+
+_EFFICIENCY = 14   # where the rotor efficiencies start in `packed`
 
 
 def _packed(c: PlantConstants) -> np.ndarray:
     return np.array([c.m, c.g, c.cT, c.dcT, c.cQ, c.ixx, c.iyy, c.izz, c.drag_per_m,
-                     c.a_p, c.a_q, c.a_r, c.jr_ixx, c.jr_iyy])
+                     c.a_p, c.a_q, c.a_r, c.jr_ixx, c.jr_iyy, *c.rotor_efficiency])
 
 
 # Compiled for one signature each at import (or loaded from numba's cache beside this
@@ -77,10 +95,13 @@ def _derivative_into(out, x, w, c):
     m, g, cT, dcT, cQ, ixx, iyy, izz, drag, a_p, a_q, a_r, jr_ixx, jr_iyy = (
         c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12],
         c[13])
+    e1, e2, e3, e4 = c[14], c[15], c[16], c[17]   # rotor efficiencies (1: intact)
     w1, w2, w3, w4 = w[0], w[1], w[2], w[3]
     # Signed squares: a real motor never reverses (the command is clamped at 0), but the
     # paper's idealised actuators may ask for negative thrust, and then it reverses.
-    s1, s2, s3, s4 = w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4)
+    # Each is scaled by its rotor's efficiency: thrust and reaction torque both.
+    s1, s2, s3, s4 = (w1 * abs(w1) * e1, w2 * abs(w2) * e2, w3 * abs(w3) * e3,
+                      w4 * abs(w4) * e4)
     w_gamma = w1 - w2 + w3 - w4
     thrust_per_m = cT * (s1 + s2 + s3 + s4) / m
     z, vx, vy, vz = x[2], x[3], x[4], x[5]
@@ -204,7 +225,9 @@ def specific_force_body(x, w, c: PlantConstants) -> tuple[float, float, float]:
     torques it does not need).
     """
     w1, w2, w3, w4 = w
-    thrust_per_m = c.cT * (w1 * abs(w1) + w2 * abs(w2) + w3 * abs(w3) + w4 * abs(w4)) / c.m
+    e1, e2, e3, e4 = c.rotor_efficiency
+    thrust_per_m = c.cT * (w1 * abs(w1) * e1 + w2 * abs(w2) * e2 + w3 * abs(w3) * e3
+                           + w4 * abs(w4) * e4) / c.m
     _, _, z, vx, vy, vz, qw, qx, qy, qz, _, _, _ = x
     drag = c.drag_per_m
     az = (1.0 - 2.0 * (qx * qx + qy * qy)) * thrust_per_m - c.g - drag * vz

@@ -705,10 +705,16 @@ class SensorSuite:
         return self.gps.sample(geodetic, velocity, track)
 
     def hil_sensor(self, frame: int, specific_force_flu, rates_flu, q_enu_flu,
-                   alt_amsl_m: float, rotor_ratio: float = 0.0) -> tuple:
+                   alt_amsl_m: float, rotor_ratio: float = 0.0, withheld: int = 0,
+                   imu_nan: bool = False) -> tuple:
         """The HIL_SENSOR fields of one frame (all but time_usec and id).
 
         `rotor_ratio` is the mean rotor speed over the maximum (IMU vibration).
+        Faults (`sitl.faults`): a sensor whose bits are in `withheld` (FIELDS_MAG,
+        FIELDS_BARO) still samples (its noise is drawn as always, so it reads after the
+        fault as it would have without it) but does not publish: its bits stay clear
+        and its fields keep the last published values. `imu_nan` makes the accel and
+        gyro fields NaN, their bits still set (the IMU's noise is drawn as always).
 
         Returns
         -------
@@ -719,12 +725,18 @@ class SensorSuite:
         """
         updated = FIELDS_ACCEL | FIELDS_GYRO
         if frame % self.mag_every == 0:
-            self._mag_last = self.mag.sample(q_enu_flu)
-            updated |= FIELDS_MAG
+            reading = self.mag.sample(q_enu_flu)
+            if not withheld & FIELDS_MAG:
+                self._mag_last = reading
+                updated |= FIELDS_MAG
         if frame % self.baro_every == 0:
-            self._baro_last = self.baro.sample(alt_amsl_m)
-            updated |= FIELDS_BARO
+            reading = self.baro.sample(alt_amsl_m)
+            if not withheld & FIELDS_BARO:
+                self._baro_last = reading
+                updated |= FIELDS_BARO
         mx, my, mz = self._mag_last
         pressure_hpa, pressure_alt, temperature = self._baro_last
-        return (*self.imu.sample(specific_force_flu, rates_flu, rotor_ratio), mx, my, mz,
-                pressure_hpa, 0.0, pressure_alt, temperature, updated)
+        imu = self.imu.sample(specific_force_flu, rates_flu, rotor_ratio)
+        if imu_nan:
+            imu = (math.nan,) * 6
+        return (*imu, mx, my, mz, pressure_hpa, 0.0, pressure_alt, temperature, updated)

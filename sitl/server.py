@@ -31,6 +31,13 @@ the same file, byte for byte, however late the simulator is stopped. One log lin
 each when the hold starts, when an armed answer releases it and when a disarm holds
 it again.
 
+Faults (``--fault``, ``--link-loss``, ``--link-delay-ms``; the model in `sitl.faults`):
+`Simulation` applies the faults active at each frame's time to its sensors, its plant
+(a motor fault's rotor efficiency) and its battery; `_Link` drops datagrams each way
+with the link loss and, in real time, holds them back by the link delay, order kept.
+One log line at start lists them, one says when each starts and ends (simulated time),
+and the exit line counts the datagrams dropped each way.
+
 Frame k (from 0) is sampled at ``time_usec = 4000 k`` from the state at that time; its
 answer drives the plant from t_k to t_k+1. Speed: messages are packed and parsed by
 ``hilwire`` (the wire format shared with the autopilot, byte-equal to pymavlink's and
@@ -47,6 +54,7 @@ import json
 import logging
 import math
 import os
+import select
 import signal
 import socket
 import time
@@ -66,9 +74,12 @@ from autopilot.vehicle.params import VehicleParams, load_vehicle
 import hilwire
 from sitl.battery import Battery, BatteryConfig, BatteryReading, load_battery_config
 from sitl.dynamics import PlantConstants, hover_state, rk4_steps, specific_force_body
+from sitl.faults import (NO_FAULTS, DelayLine, Fault, FaultSchedule, LinkDelay, LinkModel,
+                         describe_link)
 from sitl.geodesy import GeodeticTrack, instance_home
 from sitl.motors import MotorModel
-from sitl.sensors import GpsFix, SensorConfig, SensorSuite, load_sensor_config
+from sitl.sensors import (FIELDS_BARO, FIELDS_MAG, GpsFix, SensorConfig, SensorSuite,
+                          load_sensor_config)
 from sitl.truth import TruthWriter
 
 __all__ = ["ServerOptions", "Stats", "Simulation", "serve", "rotor_command", "BASE_PORT",
@@ -165,6 +176,9 @@ class Simulation:
         MAVLink system id of the simulator's messages.
     battery : BatteryConfig or None
         The flight pack (``vehicle.toml [battery]``); None: no battery, no BATTERY_STATUS.
+    faults : sequence of Fault
+        ``--fault``s (`sitl.faults`), scheduled on the frames' simulated time; their
+        randomness comes from generators of their own, derived from `seed`.
 
     Notes
     -----
@@ -172,10 +186,16 @@ class Simulation:
     frame (facing East: NED yaw +90 deg), rotors stopped and disarmed. The battery is
     loaded by the rotor speeds at the start of each frame, held over the frame; it
     reports in frames k % (250 / rate_hz) == 0 and never changes the flight.
+
+    Frame k takes the faults active at its time ``4000 k`` us: its sensors are sampled
+    with them and the plant is integrated over the frame with them (a motor fault's
+    efficiency held over the frame, like the command). `fault_events` lists, for the
+    frame last sensed, the faults that started or ended on it (for the server's log).
     """
 
     def __init__(self, vehicle: VehicleParams, sensors: SensorConfig, seed: int = 0,
-                 system_id: int = 1, battery: BatteryConfig | None = None):
+                 system_id: int = 1, battery: BatteryConfig | None = None,
+                 faults: Sequence[Fault] = ()):
         self.vehicle = vehicle
         self.consts = PlantConstants(vehicle)
         self.motors = MotorModel(vehicle.motor_time_constant_s, vehicle.rotor_speed_max_rad_s,
@@ -195,6 +215,15 @@ class Simulation:
         self.battery = Battery(battery) if battery is not None else None
         self.battery_every = _frames_per_update(battery.rate_hz) if battery else 0
         self._cq = vehicle.torque_coeff
+        self.faults = FaultSchedule(faults, seed)
+        if battery is None and any(f.kind == "battery" for f in self.faults.faults):
+            raise ValueError("a battery fault needs a battery (vehicle.toml [battery])")
+        self.fault_state = NO_FAULTS
+        self.fault_events: list = []    # ("starts" | "ends", Fault) of the frame last sensed
+        self._has_faults = bool(self.faults)
+        self._faults_t_us = -1          # the frame time whose faults are applied [us]
+        self._faults_next_us = 0        # the next time the faults may change [us]
+        self._withheld = 0              # HIL_SENSOR bits of the sensors a fault silenced
 
     @property
     def time_usec(self) -> int:
@@ -204,6 +233,8 @@ class Simulation:
     def sense(self) -> None:
         """Sample the current frame's sensors and its ground truth from the state now:
         what ``encode`` packs (the frame's noise is drawn here, once)."""
+        if self._has_faults:
+            self._apply_faults()
         k, x = self.frame, self.x
         suite, track = self.suite, self.track
         gps_due = suite.gps_due(k)
@@ -211,6 +242,14 @@ class Simulation:
         self.geodetic = geo
         suite.record_truth(geo, (x[3], x[4], x[5]))  # the GPS reports from the past
         fix = suite.gps_sample(track) if gps_due else None
+        fs = self.fault_state
+        if fix is not None and fs is not NO_FAULTS:
+            if fs.gps_lost:          # sampled all the same: the receiver keeps tracking
+                fix = None
+            elif fs.glitch_en_m is not None:
+                lat, lon, _ = track.offset((fix.lat_deg, fix.lon_deg, fix.alt_m),
+                                           fs.glitch_en_m[0], fs.glitch_en_m[1], 0.0)
+                fix = dataclasses.replace(fix, lat_deg=lat, lon_deg=lon)
         reading = (self.battery_reading()
                    if self.battery_every and k % self.battery_every == 0 else None)
         w = self.omega
@@ -222,7 +261,31 @@ class Simulation:
         t_us = k * FRAME_US
         self._truth_inputs = (t_us, geo, force_flu, rates_flu)
         self._sensed = (t_us, fix, reading, suite.hil_sensor(
-            k, force_flu, rates_flu, (x[6], x[7], x[8], x[9]), geo[2], rotor_ratio))
+            k, force_flu, rates_flu, (x[6], x[7], x[8], x[9]), geo[2], rotor_ratio,
+            self._withheld, fs.imu_nan))
+
+    def _apply_faults(self) -> None:
+        """Bring the faults to the current frame's time (once a frame; cheap between
+        the schedule's edges): the active state, the plant's rotor efficiencies, a
+        battery drop, and `fault_events`."""
+        t_us = self.frame * FRAME_US
+        if t_us == self._faults_t_us:
+            return
+        after_us, self._faults_t_us = self._faults_t_us, t_us
+        if t_us < self._faults_next_us:
+            self.fault_events = []
+            return
+        schedule = self.faults
+        self.fault_events = schedule.edges(after_us, t_us)
+        for what, f in self.fault_events:
+            if f.kind == "battery" and what == "starts":
+                self.battery.drop_to(f.percent / 100.0)
+        state = self.fault_state = schedule.state(t_us)
+        self._faults_next_us = schedule.next_change_us(t_us)
+        if state.rotor_efficiency != self.consts.rotor_efficiency:
+            self.consts.set_rotor_efficiency(state.rotor_efficiency)
+        self._withheld = (FIELDS_MAG if state.mag_lost else 0) | (
+            FIELDS_BARO if state.baro_lost else 0)
 
     def _sensor_messages(self) -> list[bytes]:
         """The sensed frame's messages, packed in order: HIL_GPS (when due),
@@ -304,10 +367,12 @@ class Simulation:
             _clamp_int(vd * 100.0, -32767, 32767), cog, fix.satellites)
 
     def rotor_power_w(self) -> float:
-        """Mechanical power of the rotors now [W]: cQ sum |w_i|^3."""
+        """Mechanical power of the rotors now [W]: cQ sum e_i |w_i|^3 (e_i a rotor's
+        efficiency: a damaged propeller's reaction torque, so its power, is e_i of it)."""
         w0, w1, w2, w3 = self.omega
-        return self._cq * (abs(w0) * w0 * w0 + abs(w1) * w1 * w1 + abs(w2) * w2 * w2
-                           + abs(w3) * w3 * w3)
+        e0, e1, e2, e3 = self.consts.rotor_efficiency
+        return self._cq * (abs(w0) * w0 * w0 * e0 + abs(w1) * w1 * w1 * e1
+                           + abs(w2) * w2 * w2 * e2 + abs(w3) * w3 * w3 * e3)
 
     def battery_reading(self) -> BatteryReading | None:
         """The battery's measurement at the current frame (None without a battery)."""
@@ -367,6 +432,8 @@ class Simulation:
     def advance(self) -> None:
         """Integrate one frame (4 RK4 steps of 1 ms) with the command held, and the
         battery over it with the frame's starting rotor power."""
+        if self._has_faults:
+            self._apply_faults()   # a no-op when sense() ran on this frame
         if self.battery is not None:
             self.battery.step(self.rotor_power_w(), FRAME_S)
         self.x, self.omega, touchdown = rk4_steps(self.x, self.omega, self.omega_cmd,
@@ -413,6 +480,12 @@ class ServerOptions:
         answers are disarmed (see the module docstring) [s]; None = never.
     stage_times : Path or None
         Write the per-stage timings (`StageTimes.summary`) to this JSON file at exit.
+    faults : tuple of Fault
+        ``--fault``s (`sitl.faults`).
+    link_loss : float
+        ``--link-loss P``: each datagram dropped with probability P, each way.
+    link_delay : LinkDelay or None
+        ``--link-delay-ms D[:J]`` (real time only).
     """
 
     config_dir: Path = CONFIG_DIR
@@ -425,11 +498,19 @@ class ServerOptions:
     port_override: int | None = None
     hold_disarmed_after_s: float | None = None
     stage_times: Path | None = None
+    faults: tuple[Fault, ...] = ()
+    link_loss: float = 0.0
+    link_delay: LinkDelay | None = None
 
     def __post_init__(self):
         if self.hold_disarmed_after_s is not None and self.speed is not None:
             raise ValueError("holding the clock while disarmed needs lockstep: in real time "
                              "the clock follows the wall clock")
+        if self.link_delay is not None and self.speed is None:
+            raise ValueError("a link delay needs real time: in lockstep the clock waits for "
+                             "each answer, so a delay only slows the wall clock")
+        if not 0.0 <= self.link_loss < 1.0:
+            raise ValueError(f"link loss must be in [0, 1), got {self.link_loss}")
 
     @property
     def port(self) -> int:
@@ -454,6 +535,11 @@ class Stats:
     nan_commands: int = 0           # commands with a NaN in controls[0..3] (taken as 0)
     bad_datagrams: int = 0          # datagrams that were not a valid MAVLink message
     motor_cuts: int = 0             # real time: motor cuts for lack of commands
+    sent: int = 0                   # datagrams the simulator sent or dropped (link faults)
+    dropped_out: int = 0            # --link-loss: of those, dropped
+    received: int = 0               # datagrams that came in (link faults)
+    dropped_in: int = 0             # --link-loss: of those, discarded before decoding
+    link_faults: str = ""           # describe_link(): '' without --link-loss/-delay
     busy_s: float = 0.0             # wall time spent not waiting for the socket [s]
     wall_start: float = field(default_factory=time.monotonic)  # clock start [s, monotonic]
     wall_end: float = 0.0           # last frame sent [s, monotonic]
@@ -478,6 +564,9 @@ class Stats:
                 f"bad datagrams {self.bad_datagrams}, motor cuts {self.motor_cuts}; "
                 f"sim {1e6 * (self.cpu_end - self.cpu_start) / n:.1f} us CPU/frame, "
                 f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits"
+                + ("" if not self.link_faults else
+                   f"; {self.link_faults}: dropped {self.dropped_out} of {self.sent} "
+                   f"datagrams sent, {self.dropped_in} of {self.received} received")
                 + ("" if battery is None else
                    f"; battery {battery.voltage_v:.2f} V at {battery.current_a:.2f} A, "
                    f"{battery.consumed_mah:.1f} mAh used, {100 * battery.remaining_frac:.1f} % "
@@ -521,9 +610,15 @@ _TIMEOUT = (BlockingIOError, socket.timeout)
 
 
 class _Link:
-    """The simulator's UDP socket and what it knows about the autopilot."""
+    """The simulator's UDP socket and what it knows about the autopilot.
 
-    def __init__(self, port: int, stats: Stats):
+    With link faults (`LinkModel`): each datagram sent may be dropped (counted, not
+    sent), each received may be discarded before decoding (counted), and with a delay
+    both ways go through a `DelayLine`: what is sent leaves when due (`flush`, `wait`),
+    what arrives is decoded when due (`receive`). The socket is then non-blocking.
+    """
+
+    def __init__(self, port: int, stats: Stats, model: LinkModel | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.rx = hilwire.Decoder(accept=(hilwire.HEARTBEAT, hilwire.HIL_ACTUATOR_CONTROLS))
@@ -531,14 +626,36 @@ class _Link:
         self.stats = stats
         self.peer: tuple[str, int] | None = None
         self.last_heard = time.monotonic()
+        faulty = model is not None and (model.loss > 0.0 or model.delay is not None)
+        self.model = model if faulty else None
+        self.delayed = faulty and model.delay is not None
+        self._out = DelayLine() if self.delayed else None   # (datagram, peer), due [s]
+        self._in = DelayLine() if self.delayed else None    # (datagram, addr), due [s]
+        if self.delayed:
+            self.sock.setblocking(False)
 
     def receive(self):
-        """Next message, or None for a datagram that is not one MAVLink message.
+        """Next message, or None for a datagram that is not one MAVLink message (or that
+        the link dropped).
 
-        Raises socket.timeout (or BlockingIOError on a non-blocking socket) when nothing
-        came.
+        Raises socket.timeout (or BlockingIOError on a non-blocking socket, and with a
+        delay when nothing is due yet) when nothing came.
         """
-        data, addr = self.sock.recvfrom(_RECV_BYTES)
+        model = self.model
+        if model is None:
+            data, addr = self.sock.recvfrom(_RECV_BYTES)
+        elif self._in is None:
+            data, addr = self.sock.recvfrom(_RECV_BYTES)
+            self.stats.received += 1
+            if model.drop("in"):
+                self.stats.dropped_in += 1
+                return None
+        else:
+            self._take_in()
+            item = self._in.pop_one(time.monotonic())
+            if item is None:
+                raise BlockingIOError("nothing due")
+            data, addr = item
         msg = None
         for _, fields in self.rx.parse(data):   # one, normally; an answer before a heartbeat
             if fields is not None and (msg is None or type(fields) is ACTUATORS):
@@ -555,24 +672,91 @@ class _Link:
         return msg
 
     def send(self, datagram: bytes) -> None:
-        self.sock.sendto(datagram, self.peer)
+        model = self.model
+        if model is None:
+            self.sock.sendto(datagram, self.peer)
+            return
+        self.stats.sent += 1
+        if model.drop("out"):
+            self.stats.dropped_out += 1
+            return
+        if self._out is None:
+            self.sock.sendto(datagram, self.peer)
+            return
+        self._out.push(time.monotonic(), model.delay_s("out"), (datagram, self.peer))
+        self.flush()
+
+    def _take_in(self) -> None:
+        """Delay: queue every datagram waiting on the socket (or drop it), each stamped
+        when read."""
+        model, stats, line = self.model, self.stats, self._in
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(_RECV_BYTES)
+            except BlockingIOError:
+                return
+            stats.received += 1
+            if model.drop("in"):
+                stats.dropped_in += 1
+                continue
+            line.push(time.monotonic(), model.delay_s("in"), (data, addr))
+
+    def flush(self) -> None:
+        """Delay: send what is due."""
+        if self._out is not None:
+            for datagram, peer in self._out.pop_due(time.monotonic()):
+                self.sock.sendto(datagram, peer)
+
+    def wait(self, until: float, inbound: bool = False) -> None:
+        """Sleep until `until` (time.monotonic() [s]). With a delay, send what falls due
+        and take in what arrives meanwhile; `inbound`: return early once a received
+        datagram is due."""
+        if self._out is None:
+            remaining = until - time.monotonic()
+            if remaining > 0.0:
+                time.sleep(remaining)
+            return
+        out, line, sock = self._out, self._in, self.sock
+        while True:
+            self.flush()
+            now = time.monotonic()
+            head = line.next_due() if inbound else None
+            if now >= until or (head is not None and head <= now):
+                return
+            end = until
+            for due in (out.next_due(), head):
+                if due is not None and due < end:
+                    end = due
+            ready, _, _ = select.select([sock], [], [], max(0.0, end - now))
+            if ready:
+                self._take_in()
 
 
 def _wait_for_heartbeat(link: _Link) -> None:
     """Block until the first HEARTBEAT; give up if our parent process dies meanwhile."""
     parent = os.getppid()
-    link.sock.settimeout(1.0)
+    if not link.delayed:   # a delayed link's socket stays non-blocking: link.wait waits
+        link.sock.settimeout(1.0)
     while True:
         try:
             msg = link.receive()
         except _TIMEOUT:
             if os.getppid() != parent:
                 raise _Shutdown("parent process exited before the autopilot connected")
+            if link.delayed:
+                link.wait(time.monotonic() + 1.0, inbound=True)
             continue
         if type(msg) is HEARTBEAT:
             log.info("autopilot connected from %s:%d (system %d): clock started",
                      *link.peer, link.peer_system)
             return
+
+
+def _log_fault_events(sim: Simulation) -> None:
+    """One line per fault that started or ended on the frame just sensed."""
+    t_s = sim.time_usec / 1e6
+    for what, fault in sim.fault_events:
+        log.info("fault %s %s at t=%.3f s (simulated)", fault.spec, what, t_s)
 
 
 def serve(options: ServerOptions) -> int:
@@ -589,10 +773,12 @@ def serve(options: ServerOptions) -> int:
     sensors = load_sensor_config(options.sensors, options.config_dir / "sensors.toml")
     sensors = dataclasses.replace(sensors, home=instance_home(sensors.home, options.instance))
     sim = Simulation(vehicle, sensors, options.seed, system_id=1 + options.instance,
-                     battery=battery)
-    stats = Stats()
+                     battery=battery, faults=options.faults)
+    stats = Stats(link_faults=describe_link(options.link_loss, options.link_delay))
+    model = (LinkModel(options.link_loss, options.link_delay, options.seed)
+             if stats.link_faults else None)
     try:
-        link = _Link(options.port, stats)
+        link = _Link(options.port, stats, model)
     except OSError as e:
         log.error("cannot bind udp 127.0.0.1:%d: %s", options.port, e.strerror or e)
         return 1
@@ -621,6 +807,9 @@ def serve(options: ServerOptions) -> int:
     log.info("udp 127.0.0.1:%d, %s, sensors %s, seed %d%s; waiting for the autopilot's "
              "HEARTBEAT", options.port, mode, options.sensors, options.seed,
              f", truth {options.truth}" if truth else "")
+    if sim.faults or stats.link_faults:
+        log.info("faults scheduled (simulated time from the clock start): %s",
+                 "; ".join(p for p in (sim.faults.describe(), stats.link_faults) if p))
     previous = {s: signal.getsignal(s) for s in _STOP_SIGNALS}
     for s in previous:
         signal.signal(s, _on_signal)
@@ -707,6 +896,8 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         t_sense = clock()
         sim.sense()
         t_sensed = clock()
+        if sim.fault_events:
+            _log_fault_events(sim)
         datagram = sim.encode()   # the whole frame, truth last: resent as it is
         t_encoded = clock()
         stats.frames += 1  # before sending: a frame the autopilot saw is always counted
@@ -784,7 +975,8 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
               idle_s: float, speed: float, times: StageTimes | None = None) -> str:
     """Real time x `speed`: send a frame (one datagram), sleep to the next frame's wall
     time, take the newest command that came in meanwhile (or hold the last one), step,
-    repeat. Each frame's stages go to `times`."""
+    repeat. Each frame's stages go to `times`. With a link delay the sleep sends the
+    delayed frames as they fall due and takes in what arrives (decoded when due)."""
     times = times if times is not None else StageTimes(STAGES, CPU_STAGES)
     period = FRAME_US * 1e-6 / speed
     perf = time.perf_counter
@@ -801,6 +993,8 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         t_sense = clock()
         sim.sense()
         t_sensed = clock()
+        if sim.fault_events:
+            _log_fault_events(sim)
         datagram = sim.encode()
         t_encoded = clock()
         stats.frames += 1
@@ -814,8 +1008,10 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
         next_t += period
         remaining = next_t - time.monotonic()
         if remaining > 0.0:
-            time.sleep(remaining)
-        elif remaining < -0.25:  # cannot keep up: run as fast as possible, no burst later
+            link.wait(next_t)   # a sleep; with a link delay, sends what falls due meanwhile
+        else:
+            link.flush()
+        if remaining < -0.25:  # cannot keep up: run as fast as possible, no burst later
             if not behind_logged:
                 log.warning("cannot keep up with x%g: running as fast as possible", speed)
                 behind_logged = True

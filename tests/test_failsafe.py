@@ -53,6 +53,7 @@ def test_datalink_loss_after_com_dl_loss_t_returns_and_regaining_clears_it():
     # THEN it fires once while it lasts, clears when a heartbeat comes, fires again
     assert m.update(situation(1.2, wall=20.0, heard=0.0)) == []
     assert m.update(situation(1.3, wall=20.1, heard=20.0)) == [] and not m.active
+    assert m.regained == [Condition.DATALINK]
     assert len(m.update(situation(1.4, wall=30.2, heard=20.0))) == 1
 
 

@@ -3,6 +3,7 @@
 
 Each outgoing message is packed once (one sequence counter for the vehicle) and the
 same bytes go to every link; a reply goes back only to the link its request came on.
+A UDP input link is this process's alone (``open_connection``: no SO_REUSEADDR).
 Messages are queued and ``flush()`` writes them as few datagrams as possible (up to
 MAX_DATAGRAM_BYTES each), as PX4 does: on one machine every datagram wakes the
 receiver, and in lockstep that costs more than the packing. Undecodable input is
@@ -29,7 +30,13 @@ class GcsLinks:
     def __init__(self, urls: list[str], system_id: int):
         self.system_id = system_id
         self.mav = encoder(system_id)
-        self.links = [open_connection(url, system_id) for url in urls]
+        self.links = []
+        try:
+            for url in urls:   # a UDP input taken by another process raises PortInUse
+                self.links.append(open_connection(url, system_id, instance=system_id - 1))
+        except BaseException:
+            self.close()
+            raise
         self.malformed = 0
         self._queue: list[bytes] = []          # for every link
         self._replies: dict[object, list[bytes]] = {}
