@@ -42,6 +42,8 @@ GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
 FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget in real time
 OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
+MAX_FRAME_JUMP_US = 1_000_000   # a sensor frame this far ahead of the last is suspect ...
+JUMP_CONFIRM_FRAMES = 3         # ... until this many in a row continue it
 #: Where a control cycle's wall time goes (``--stage-times``): waiting for the frame,
 #: decoding it, the estimator (prediction and fusions), the rest of the core (commander,
 #: reference, LQR, mixer), encoding the answer, sending it (the system call; in lockstep
@@ -89,6 +91,9 @@ class Autopilot:
         self.last_frame_usec = -1
         self.repeated_frames = 0
         self.stale_frames = 0
+        self.time_jumps = 0          # frames refused for jumping ahead (see _jumps_ahead)
+        self._jump_usec: int | None = None   # a jump ahead not yet confirmed
+        self._jump_seen = 0
         self.skipped_frames = 0          # new frames estimated but not controlled (backlog)
         self.frame_errors = 0            # sensor frames whose handling raised
         self._behind_said = (0, 0)       # (late cycles, skipped frames) last said
@@ -173,6 +178,9 @@ class Autopilot:
             if frame.time_usec < self.last_frame_usec:
                 self.stale_frames += 1
                 continue
+            if self._jumps_ahead(frame.time_usec):
+                self.time_jumps += 1
+                continue
             self.last_frame_usec = frame.time_usec
             if frame.imu is None:
                 # Refused samples (not finite): answered with the last command so that a
@@ -189,6 +197,24 @@ class Autopilot:
             newest = frame
         if newest is not None:
             self._control_frame(newest)
+
+    def _jumps_ahead(self, time_usec: int) -> bool:
+        """A frame more than MAX_FRAME_JUMP_US ahead of the last one flown is refused: one
+        such datagram taken would make every true frame after it stale (and the vehicle
+        uncontrolled). Unless it is the clock really moving on (frames lost in a full
+        receive buffer): JUMP_CONFIRM_FRAMES frames in a row, each continuing the one
+        before, are taken from then on."""
+        last = max(self.last_frame_usec, 0)     # a simulator's clock starts at 0
+        if time_usec - last <= MAX_FRAME_JUMP_US:
+            self._jump_usec, self._jump_seen = None, 0
+            return False
+        candidate = self._jump_usec   # a resend (lockstep, held) continues it too
+        if candidate is not None and 0 <= time_usec - candidate <= MAX_FRAME_JUMP_US:
+            self._jump_seen += 1
+        else:
+            self._jump_seen = 1
+        self._jump_usec = time_usec
+        return self._jump_seen < JUMP_CONFIRM_FRAMES
 
     def _frame_failed(self, frame: SensorFrame) -> None:
         """A bug on the frame path: say it, count it, and answer the frame with the last
@@ -259,6 +285,7 @@ class Autopilot:
             except OSError as e:
                 print(f"autopilot: cannot write {self.cfg.stage_times}: {e}", file=sys.stderr)
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
+              f"jumps ahead {self.time_jumps}, "
               f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
               f"malformed sim {self.sim.malformed}, non-finite sim {self.sim.decoder.non_finite}, "
               f"gcs {self.gcs.malformed}, offboard setpoints "

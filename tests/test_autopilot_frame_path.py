@@ -210,3 +210,58 @@ def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     airborne_here = ap.core._last_mix.wrench_achieved.tolist()
     ap.core._rotor_command(t_climb, away)
     assert abs(ap.core._last_mix.wrench_achieved.tolist()[2] - airborne_here[2]) > 1e-3
+
+
+def test_a_frame_hours_ahead_is_refused_and_the_true_frames_fly_on(rig):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    (good,) = frames(1)
+    # GIVEN a datagram claiming a time 3 hours ahead (a fuzzer's, or a corrupt one)
+    bogus = dataclasses.replace(good, time_usec=good.time_usec + 3 * 3600 * 1_000_000)
+    # WHEN it arrives, then the true frame
+    ap._on_frames([bogus])
+    ap._on_frames([good])
+    # THEN the bogus one is refused and counted, unanswered; the true one flies
+    assert ap.time_jumps == 1 and sent[-1][0] == good.time_usec
+    assert ap.last_frame_usec == good.time_usec and ap.stale_frames == 0
+
+
+def test_a_real_jump_of_the_clock_is_taken_after_three_frames_continue_it(rig):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    # GIVEN 2 s of frames lost (a receive buffer overflowing in real time)
+    frames(500)
+    after = frames(4)
+    # WHEN the frames after the gap come: the first two are held back, the third taken
+    for frame in after:
+        ap._on_frames([frame])
+    assert ap.time_jumps == 2
+    assert [t for t, _ in sent[-2:]] == [after[2].time_usec, after[3].time_usec]
+
+
+def test_an_imu_gone_in_flight_terminates_after_imu_loss_s(rig):
+    ap, frames, sent = rig
+    core = ap.core
+    for frame in frames(250):
+        ap._on_frames([frame])
+    t = core.estimator.estimate().time_s
+    assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         [1] + [math.nan] * 6, t) == M.MAV_RESULT_ACCEPTED
+    for frame in frames(10):     # armed: the rotors at idle
+        ap._on_frames([frame])
+    # GIVEN an armed vehicle whose IMU samples turn NaN from now on
+    decoder = SimDecoder()
+    bad = [decoder.decode(_hil_sensor(f, xgyro=math.nan), time.perf_counter_ns())
+           for f in frames(100)]
+    # WHEN they come: answered with the last command (rotors turning) for 0.2 s ...
+    for frame in bad[:49]:
+        ap._on_frames([frame])
+    assert core.commander.armed and max(sent[-1][1]) > 0.0
+    # THEN ... and then the flight is terminated: motors off, disarmed, said
+    for frame in bad[49:]:
+        ap._on_frames([frame])
+    assert not core.commander.armed and core.commander.terminated
+    assert sent[-1][1] == [0.0] * 4
+    assert any("no attitude" in text for _, text in core.commander.status)
