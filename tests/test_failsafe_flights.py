@@ -106,3 +106,33 @@ def test_datalink_loss_returns_home_and_lands_there(tmp_path):
           f"landed {math.hypot(where[0], where[1]):.2f} m from home")
     assert math.hypot(where[0], where[1]) < 1.0 and where[2] == 0.0
     assert max(rotors) <= IDLE_RAD_S + 1e-6      # at idle on the ground when it disarmed
+
+
+def test_a_geofence_breach_returns_home_and_lands_there(tmp_path):
+    # GIVEN a mission circling 15 m north of home (radius 5 m: 10..20 m from home)
+    with Stack(tmp_path, sim_args=["--hold-disarmed-after", "8"]) as stack:
+        gcs = stack.gcs
+        assert gcs.param_set("GF_ACTION", 3.0).param_value == 3.0      # Return
+        start_mission(stack)
+        # WHEN the fence is drawn at 12 m (a circle that crosses it)
+        since = time.monotonic()
+        assert gcs.param_set("GF_MAX_HOR_DIST", 12.0).param_value == 12.0
+        # THEN it is breached at once (within a frame once beyond 12 m): said, Return
+        rtl = gcs.wait("HEARTBEAT", 10.0,
+                       lambda m: m.type == M.MAV_TYPE_QUADROTOR and m.custom_mode == RTL_MODE)
+        took_s = time.monotonic() - since
+        assert rtl.system_status == M.MAV_STATE_CRITICAL
+        texts = [t for t in gcs.statustexts(since) if t.startswith("Geofence: ")]
+        assert texts and texts[0].endswith(" m from home"), texts
+        # AND SYS_STATUS shows the geofence present, enabled and not healthy
+        fence = M.MAV_SYS_STATUS_GEOFENCE
+        status = gcs.wait("SYS_STATUS", 5.0)
+        assert (status.onboard_control_sensors_present & fence
+                and status.onboard_control_sensors_enabled & fence
+                and not status.onboard_control_sensors_health & fence)
+        wait_disarmed(gcs, 90.0)
+        where, rotors, _, _ = final_rest(stack)
+    print(f"geofence: fence drawn -> Return {took_s * 1e3:.0f} ms (wall); landed "
+          f"{math.hypot(where[0], where[1]):.2f} m from home")
+    assert math.hypot(where[0], where[1]) < 1.0 and where[2] == 0.0
+    assert max(rotors) <= IDLE_RAD_S + 1e-6
