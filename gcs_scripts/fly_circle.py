@@ -24,8 +24,9 @@ other's autopilot; run the second with --instance N (ports 4560+N and 14540+N, s
 id N+1, passed on to both children). ``--sim-args "ARGS"`` and ``--autopilot-args "ARGS"``
 (shell-split) are appended to the spawned simulator's and autopilot's command lines (how
 a study or a test flies a flag: ``--sim-args "--fault gps-loss@20+5"``); report.json's
-``config`` records them (``sim_args``, ``autopilot_args``). With --connect it flies whatever autopilot sends
-to URL; the truth file is then --truth (the figures that need it are null without).
+``config`` records them (``sim_args``, ``autopilot_args``). With --connect it flies
+whatever autopilot sends to URL; the truth file is then --truth (the figures that need
+it are null without).
 Then:
 
 1. wait for the autopilot's HEARTBEAT (quadrotor, PX4);
