@@ -6,9 +6,12 @@ Parameters set from a ground station persist in --params (default: one file per 
 under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
 give every value the file does not.
 
-One autopilot per parameter file, so one per instance: the process holds the file's lock
-(``params.txt.lock`` beside it, `autopilot.instance_lock`) from its start, before it binds
-anything; a second one exits with status 1 naming the PID that holds it. A UDP input
+One autopilot per vehicle (`autopilot.instance_lock`), taken at the start before anything
+is bound or sent: the process holds its parameter file's lock (``params.txt.lock`` beside
+it), and on its instance's own simulator link (no --sim) the instance's lock as well
+(``autopilot.lock`` in the instance's state folder, where the default parameter file is:
+so a spawned flight's autopilot with its own --params still meets one left running). A
+second one exits with status 1 naming the instance and the PID that holds it. A UDP input
 (``--gcs udpin:...``) taken by another process is refused the same way."""
 from __future__ import annotations
 
@@ -58,15 +61,23 @@ def main(argv=None) -> int:
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
     params_path = args.params or default_params_path(args.instance)
-    try:   # first: a second autopilot of this vehicle must not bind or write anything
-        lock = acquire("autopilot", args.instance, lock_path(params_path))
-    except InstanceLocked as e:
-        print(f"autopilot: {e}", file=sys.stderr)
-        return 1
-    except OSError as e:
-        print(f"autopilot: cannot take the lock {lock_path(params_path)}: "
-              f"{e.strerror or e}", file=sys.stderr)
-        return 1
+    # First: a second autopilot of this vehicle must not bind, send or write anything.
+    # The instance's lock only on its own simulator link: a process given --sim (a test,
+    # a relay) is not the instance's vehicle, and must not meet a user's flight.
+    paths = [lock_path(params_path)]
+    if args.sim is None:
+        paths.insert(0, instance_state_dir(args.instance) / "autopilot.lock")
+    locks = []
+    for path in paths:
+        try:
+            locks.append(acquire("autopilot", args.instance, path))
+        except InstanceLocked as e:
+            print(f"autopilot: {e}", file=sys.stderr)
+            return 1
+        except OSError as e:
+            print(f"autopilot: cannot take the lock {path}: {e.strerror or e}",
+                  file=sys.stderr)
+            return 1
 
     from autopilot import parameters
     from autopilot.app import Autopilot, AutopilotConfig
@@ -124,7 +135,8 @@ def main(argv=None) -> int:
         autopilot.run()
     finally:
         autopilot.close()
-        lock.release()   # after the sockets: the next autopilot finds them closed
+        for lock in locks:   # after the sockets: the next autopilot finds them closed
+            lock.release()
     return 0
 
 
