@@ -274,7 +274,8 @@ class Autopilot:
         status = self.core.status
         while status:
             severity, text = status.popleft()
-            print(f"autopilot: {text}", file=sys.stderr)
+            # With the simulated time (a flight log's timestamps)
+            print(f"autopilot: t={self.core.time_s:.3f} s: {text}", file=sys.stderr)
             self.gcs.send(self.gcs.mav.statustext_encode(severity, text[:50].encode()))
 
     def close(self) -> None:

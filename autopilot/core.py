@@ -75,14 +75,16 @@ class FlightCore:
         self._mission_complete = False           # the last mission flown ran to its end
         self._setpoint_wall_s = -math.inf        # when the last offboard setpoint came
         self._gcs_heard_wall_s: float | None = None   # a ground station's last HEARTBEAT
+        self._frame_time_s = 0.0
 
     def _make_executor(self, items, origin, home_m):
         return MissionExecutor(items, origin, home_m, parameters.mission_defaults(self._values))
 
     @property
     def time_s(self) -> float:
-        """The simulated time of the newest estimate [s] (0 before the first frame)."""
-        return self._estimate.time_s if self._estimate is not None else 0.0
+        """The simulated time of the newest frame controlled (or refused for its IMU) [s]
+        (0 before the first)."""
+        return self._frame_time_s
 
     # -- per frame ---------------------------------------------------------------------
     def step(self, frame: SensorFrame, wall_s: float) -> tuple[float, ...]:
@@ -112,7 +114,7 @@ class FlightCore:
         flown_on: a state to fly on instead of the estimator's (experiments that fly the
         estimator open loop give the true state: commander, navigator and LQR then see
         it); None: the estimate."""
-        t = frame.imu.time_s
+        t = self._frame_time_s = frame.imu.time_s
         estimate = self.estimator.estimate() if flown_on is None else flown_on
         self._estimate = estimate
         self._update_commander(t, estimate, wall_s, True)
@@ -125,8 +127,8 @@ class FlightCore:
         flown on it, but the failsafes see it (the attitude is lost after
         ``failsafe.IMU_LOSS_S``); the command stays the last one, or off once the flight
         is terminated."""
-        self._update_commander(frame.time_usec * 1e-6, self.estimator.estimate(), wall_s,
-                               False)
+        self._frame_time_s = frame.time_usec * 1e-6
+        self._update_commander(self._frame_time_s, self.estimator.estimate(), wall_s, False)
         if not self.commander.armed:
             self.command, self.saturated = _OFF, False
         return self.command
@@ -159,14 +161,16 @@ class FlightCore:
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
         x = estimate.state_vector()
-        if cmd.on_ground or cmd.descending:
+        if cmd.on_ground:
             # Spooled up but not yet airborne: horizontal position and velocity are not
             # fed back, as PX4 does until lift-off. The ground holds the vehicle, and a
             # horizontal error there only tilts it over its legs (0.3 m tipped one over).
-            # Landing without position (a failsafe): the dead-reckoned horizontal state
-            # drifts, and holding it would fly the vehicle after the drift; level, it
-            # comes down where it is.
             x[0:2], x[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
+        elif cmd.descending:
+            # Landing without position (a failsafe): the dead-reckoned position drifts
+            # and is not fed back; the velocity, integrated from the IMU, stays good
+            # for the descent and brakes the vehicle (PX4's velocity-only control).
+            x[0:2] = sp.x_ref[0:2]
         mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp))
         if mixed.saturated:
             self.saturated_cycles += 1

@@ -11,6 +11,7 @@ are printed (``pytest -s``) and quoted in the README's failsafe table.
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import pytest
@@ -136,3 +137,134 @@ def test_a_geofence_breach_returns_home_and_lands_there(tmp_path):
           f"{math.hypot(where[0], where[1]):.2f} m from home")
     assert math.hypot(where[0], where[1]) < 1.0 and where[2] == 0.0
     assert max(rotors) <= IDLE_RAD_S + 1e-6
+
+
+FAULT_AT_S = 25.0    # simulated: the clock holds at 8 s until armed; circling by ~20 s
+
+
+def circle_until_fault(stack: Stack) -> float:
+    """Start the mission and wait until the simulator logs the fault; returns the wall
+    time the vehicle was circling at, before the fault (in lockstep the autopilot may
+    act on it before this process reads the simulator's log)."""
+    start_mission(stack)
+    circling = time.monotonic()
+    gcs = stack.gcs
+    deadline = circling + 60.0
+    while "starts at t=" not in stack.log("sitl"):
+        assert time.monotonic() < deadline, "the fault never started"
+        gcs.recv(0.05)
+    return circling
+
+
+def said_at_s(stack: Stack, text: str) -> float:
+    """The simulated time [s] at which the autopilot said `text` (its log stamps each
+    status text with it)."""
+    found = re.search(rf"t=([0-9.]+) s: {re.escape(text)}", stack.log("autopilot"))
+    assert found, f"the autopilot never said {text!r}"
+    return float(found.group(1))
+
+
+def test_a_critical_battery_returns_home_and_lands_there(tmp_path):
+    # GIVEN a mission circling; the charge drops to 7 % (BAT_CRIT_THR 0.07) at 25 s.
+    # BAT_EMERGEN_THR 0.03 and a return at the circle's height leave the return 4 % of the
+    # pack (~23 s at hover power), so that it ends at home, not in a landing on the way.
+    with Stack(tmp_path, sim_args=["--hold-disarmed-after", "8",
+                                   "--fault", f"battery:7@{FAULT_AT_S:g}"]) as stack:
+        gcs = stack.gcs
+        for name, value in (("BAT_EMERGEN_THR", 0.03), ("RTL_RETURN_ALT", 5.0)):
+            assert gcs.param_set(name, value).param_value == pytest.approx(value)
+        since = circle_until_fault(stack)
+        rtl = gcs.seen_or_wait("HEARTBEAT", since, 10.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR
+                               and m.custom_mode == RTL_MODE)
+        assert rtl.system_status == M.MAV_STATE_CRITICAL
+        assert "Battery critical: 7%, returning" in gcs.statustexts(since)
+        took_s = said_at_s(stack, "Battery critical: 7%, returning") - FAULT_AT_S
+        wait_disarmed(gcs, 90.0)
+        where, rotors, _, _ = final_rest(stack)
+    print(f"battery: 7 % -> Return {took_s:.3f} s after the drop (simulated); landed "
+          f"{math.hypot(where[0], where[1]):.2f} m from home")
+    # the pack reports at 10 Hz: the action comes with the first report after the drop
+    assert 0.0 <= took_s <= 0.1
+    assert math.hypot(where[0], where[1]) < 1.0 and where[2] == 0.0
+
+
+def test_a_battery_emergency_lands_where_it_is(tmp_path):
+    with Stack(tmp_path, sim_args=["--hold-disarmed-after", "8",
+                                   "--fault", f"battery:4@{FAULT_AT_S:g}"]) as stack:
+        gcs = stack.gcs
+        since = circle_until_fault(stack)
+        land = gcs.seen_or_wait("HEARTBEAT", since, 10.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR
+                                and m.custom_mode == LAND_MODE)
+        assert land.system_status == M.MAV_STATE_CRITICAL
+        assert "Battery emergency: 4%, landing" in gcs.statustexts(since)
+        wait_disarmed(gcs, 90.0)
+        where, _, _, _ = final_rest(stack)
+    # on the circle of radius 5 m about (0, 15 m): it came down there, not at home
+    off_circle = abs(math.hypot(where[0], where[1] - 15.0) - 5.0)
+    print(f"battery emergency: landed {off_circle:.2f} m off the circle it flew")
+    assert off_circle < 1.5 and where[2] == 0.0
+
+
+def test_gps_loss_lands_where_it_is_on_the_barometer(tmp_path):
+    # GIVEN a mission circling; the GPS receiver goes silent at 25 s for good
+    with Stack(tmp_path, sim_args=["--hold-disarmed-after", "8",
+                                   "--fault", f"gps-loss@{FAULT_AT_S:g}"]) as stack:
+        gcs = stack.gcs
+        since = circle_until_fault(stack)
+        # THEN the estimate's position goes invalid 1 s later (no fix for GPS_TIMEOUT_S),
+        # it dead-reckons COM_POS_FS_DELAY (1 s) more, then lands without position
+        land = gcs.seen_or_wait("HEARTBEAT", since, 20.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR
+                                and m.custom_mode == LAND_MODE)
+        assert land.system_status == M.MAV_STATE_CRITICAL
+        assert "Position lost: landing on baro height" in gcs.statustexts(since)
+        took_s = said_at_s(stack, "Position lost: landing on baro height") - FAULT_AT_S
+        # AND a mode that needs a position is refused meanwhile
+        assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, []) == [M.MAV_RESULT_DENIED]
+        wait_disarmed(gcs, 90.0)
+        where, rotors, header, rows = final_rest(stack)
+    def state_at(t_s):
+        return next(dict(zip(header, r)) for r in rows if r[0] >= t_s)
+
+    def distance_from(then):
+        return math.hypot(where[0] - then["east_m"], where[1] - then["north_m"])
+    then = state_at(FAULT_AT_S + took_s)
+    drift = distance_from(then)
+    # The landing reference brakes from the speed flown then at the planner's 1 m/s^2
+    # (jerk-limited: a little longer), tracked on the dead-reckoned velocity.
+    speed = math.hypot(then["v_east_m_s"], then["v_north_m_s"])
+    braking_m = speed ** 2 / (2 * 1.0)
+    print(f"gps loss: -> Land {took_s:.2f} s (simulated; 1 s timeout + COM_POS_FS_DELAY 1 s); "
+          f"landed {drift:.2f} m from where it was then (braking from {speed:.2f} m/s: "
+          f"{braking_m:.2f} m), {distance_from(state_at(FAULT_AT_S)):.2f} m from where the "
+          f"GPS went")
+    # 2 s from the last fix, which came up to 0.1 s (10 Hz) before the fault
+    assert 2.0 - 0.1 - 1e-9 <= took_s <= 2.0 + 0.01
+    # Measured 4.4 m (braking ~1.8 m, the jerk-limited ramp and the turn of the circle
+    # the rest). Without braking the 7 s descent would carry it 13 m on; 5 m tells the
+    # two apart.
+    assert drift < 5.0 and where[2] == 0.0 and max(rotors) <= IDLE_RAD_S + 1e-6
+
+
+@pytest.mark.parametrize("fault, text", [
+    ("motor:1:0", "Attitude failure"),          # the front rotor stops: it flips
+    ("imu-nan", "Estimator failed: no attitude, terminating"),
+])
+def test_a_lost_vehicle_is_terminated_motors_off(tmp_path, fault, text):
+    with Stack(tmp_path, sim_args=["--fault", f"{fault}@{FAULT_AT_S:g}"]) as stack:
+        gcs = stack.gcs
+        since = circle_until_fault(stack)
+        term = gcs.seen_or_wait("HEARTBEAT", since, 10.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR
+                                and m.system_status == M.MAV_STATE_FLIGHT_TERMINATION)
+        assert not term.base_mode & ARMED
+        texts = gcs.statustexts(since)
+        assert any(t.startswith(text) for t in texts), texts
+        assert "Flight terminated: motors off" in texts
+        took_s = said_at_s(stack, "Flight terminated: motors off") - FAULT_AT_S
+        # AND arming is refused from then on
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1.0]) == [M.MAV_RESULT_DENIED]
+        gcs.collect(1.0)                 # it falls, rotors off, onto the ground
+        where, rotors, _, _ = final_rest(stack)
+    print(f"{fault}: -> terminated {took_s:.3f} s after the fault (simulated)")
+    assert where[2] == 0.0 and max(rotors) < 1.0
+    if fault == "imu-nan":       # IMU_LOSS_S after the last finite sample (to a frame)
+        assert took_s == pytest.approx(0.2, abs=0.0041)
