@@ -275,7 +275,7 @@ class Autopilot:
         while status:
             severity, text = status.popleft()
             # With the simulated time (a flight log's timestamps)
-            print(f"autopilot: t={self.core.time_s:.3f} s: {text}", file=sys.stderr)
+            print(f"autopilot: {text} [t={self.core.time_s:.3f} s]", file=sys.stderr)
             self.gcs.send(self.gcs.mav.statustext_encode(severity, text[:50].encode()))
 
     def close(self) -> None:
@@ -289,6 +289,7 @@ class Autopilot:
               f"jumps ahead {self.time_jumps}, "
               f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
               f"malformed sim {self.sim.malformed}, non-finite sim {self.sim.decoder.non_finite}, "
+              f"foreign sim {self.sim.foreign}, "
               f"gcs {self.gcs.malformed}, offboard setpoints "
               f"refused {self.service.refused_setpoints}, handler errors {self.service.handler_errors}, "
               f"frame errors {self.frame_errors}; cycle p50 "

@@ -81,6 +81,7 @@ from sitl.motors import MotorModel
 from sitl.sensors import (FIELDS_BARO, FIELDS_MAG, GpsFix, SensorConfig, SensorSuite,
                           load_sensor_config)
 from sitl.truth import TruthWriter
+from autopilot.instance_lock import InstanceLocked, acquire
 
 __all__ = ["ServerOptions", "Stats", "Simulation", "serve", "rotor_command", "BASE_PORT",
            "MAX_INSTANCE", "FRAME_US", "RESEND_TIMEOUT_S", "MOTOR_CUT_S", "IDLE_EXIT_S",
@@ -95,6 +96,8 @@ PHYSICS_STEPS = 4                # RK4 steps per frame (1 kHz)
 PHYSICS_DT_S = 0.001             # physics step [s] (FRAME_US / PHYSICS_STEPS)
 RESEND_TIMEOUT_S = 0.020         # lockstep: resend an unanswered frame after this [s wall]
 MOTOR_CUT_S = 0.5                # real time: cut the motors after this long with no command [s]
+PEER_SILENCE_S = 1.5             # another autopilot may take over after ours is this silent
+                                 # [s wall]: longer than its 1 Hz HEARTBEAT's period
 IDLE_EXIT_S = {"lockstep": 5.0, "realtime": 30.0}  # exit when the autopilot is this silent [s wall]
 SIM_COMPONENT = 51
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
@@ -534,6 +537,7 @@ class Stats:
     stale: int = 0                  # lockstep: answers dropped, time_usec not the current frame's
     nan_commands: int = 0           # commands with a NaN in controls[0..3] (taken as 0)
     bad_datagrams: int = 0          # datagrams that were not a valid MAVLink message
+    foreign: int = 0                # datagrams from another sender than the autopilot's
     motor_cuts: int = 0             # real time: motor cuts for lack of commands
     sent: int = 0                   # datagrams the simulator sent or dropped (link faults)
     dropped_out: int = 0            # --link-loss: of those, dropped
@@ -561,7 +565,8 @@ class Stats:
                 f"({sim_time_s / wall if wall > 0 else 0.0:.1f}x{held}); resends "
                 f"{self.resends}, held {self.held}, "
                 f"stale answers dropped {self.stale}, NaN commands {self.nan_commands}, "
-                f"bad datagrams {self.bad_datagrams}, motor cuts {self.motor_cuts}; "
+                f"bad datagrams {self.bad_datagrams}, foreign {self.foreign}, "
+                f"motor cuts {self.motor_cuts}; "
                 f"sim {1e6 * (self.cpu_end - self.cpu_start) / n:.1f} us CPU/frame, "
                 f"{1e6 * self.busy_s / n:.1f} us wall/frame outside socket waits"
                 + ("" if not self.link_faults else
@@ -663,12 +668,18 @@ class _Link:
         if msg is None:      # nothing of ours that checked (framing, CRC, signed, ...)
             self.stats.bad_datagrams += 1
             return None
+        now = time.monotonic()
+        if addr != self.peer and self.peer is not None:
+            # Another sender. Only an autopilot announcing itself (HEARTBEAT) after ours
+            # has been silent for PEER_SILENCE_S takes over (a restarted autopilot): a
+            # second live one, or any stray process, never steers the vehicle.
+            if type(msg) is ACTUATORS or now - self.last_heard < PEER_SILENCE_S:
+                self.stats.foreign += 1
+                return None
+            log.info("autopilot now at %s:%d", *addr)
+        self.peer = addr
         self.peer_system = data[5]
-        self.last_heard = time.monotonic()
-        if addr != self.peer:
-            if self.peer is not None:
-                log.info("autopilot now at %s:%d", *addr)
-            self.peer = addr
+        self.last_heard = now
         return msg
 
     def send(self, datagram: bytes) -> None:
@@ -777,6 +788,11 @@ def serve(options: ServerOptions) -> int:
     stats = Stats(link_faults=describe_link(options.link_loss, options.link_delay))
     model = (LinkModel(options.link_loss, options.link_delay, options.seed)
              if stats.link_faults else None)
+    try:   # one simulator per instance, held for the process's life (a test's --port: none)
+        _lock = acquire("sitl", options.instance) if options.port_override is None else None
+    except (InstanceLocked, OSError) as e:
+        log.error("%s", e)
+        return 1
     try:
         link = _Link(options.port, stats, model)
     except OSError as e:

@@ -289,3 +289,18 @@ def test_on_its_instance_simulator_link_an_autopilot_needs_the_instance_lock_too
     finally:
         gcs.close()
         _kill(child)
+
+
+def test_a_second_simulator_of_an_instance_exits_at_once_naming_the_first(tmp_path):
+    # GIVEN instance 93's simulator lock held (by this process, as a running simulator
+    # holds it; XDG_STATE_HOME in tmp_path: the user's own vehicles are not touched)
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path)}
+    path = tmp_path / "quadpilot" / "instance_93" / "sitl.lock"
+    with acquire("sitl", 93, path):
+        # WHEN `python -m sitl --instance 93` starts (no --port: a user's simulator)
+        run = subprocess.run([sys.executable, "-m", "sitl", "--instance", "93"], env=env,
+                             cwd=PROJECT, capture_output=True, text=True, timeout=60)
+    # THEN it exits 1 before binding its port, naming the instance, the PID and the way out
+    assert run.returncode == 1, run.stderr
+    assert f"instance 93 already has a running sitl: PID {os.getpid()}" in run.stderr
+    assert "--instance N" in run.stderr and "cannot bind" not in run.stderr

@@ -279,3 +279,58 @@ def test_each_real_time_frame_comes_as_one_datagram(sitl, answerer):
         times.append(msgs[-2].time_usec)
     assert times == [FRAME_US * k for k in range(40)]
     assert sim.stop() == 0
+
+
+def test_a_second_sender_never_steers_the_simulator_while_its_autopilot_lives(
+        sitl, answerer):
+    # GIVEN a lockstep simulator flying with its autopilot (answers armed, rotors up)
+    sim = sitl()
+    ours, stray = answerer(sim.port), answerer(sim.port)
+    got = ours.fly(10, rotors=[0.8] * 4, armed=True)
+    t_us = _messages(got[-1])[-2].time_usec
+    # WHEN another process sends a valid answer for the current frame (rotors off) and a
+    # HEARTBEAT, while ours is alive
+    stray.answer(t_us, rotors=[0.0] * 4, armed=False)
+    stray._send(mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))
+    # THEN nothing goes to it, and the frame still waits for our answer (resent to us)
+    assert stray.datagram(0.3) is None
+    assert _messages(ours.datagram(5.0))[-2].time_usec == t_us
+    ours.answer(t_us, rotors=[0.8] * 4, armed=True)
+    times = []
+    while not times or times[-1] == t_us:   # the resends queued meanwhile, then the next
+        times.append(_messages(ours.datagram(5.0))[-2].time_usec)
+    assert times[-1] == t_us + FRAME_US
+    # AND WHEN ours falls silent for longer than PEER_SILENCE_S (1.5 s), a HEARTBEAT
+    # from the other takes the link over (a restarted autopilot)
+    time.sleep(1.6)
+    stray.connect()
+    assert sim.stop() == 0
+    log = sim.log
+    assert "autopilot now at" in log and "foreign 2" in log, log
+
+
+def test_the_autopilot_takes_frames_from_its_simulator_only():
+    from autopilot.links.sim_link import SimLink
+    # GIVEN the autopilot's simulator link to a "simulator" socket, and a stray socket
+    simulator = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    simulator.bind(("127.0.0.1", 0))
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = SimLink(f"udp:127.0.0.1:{simulator.getsockname()[1]}", 1)
+    try:
+        link.send_heartbeat()                      # the simulator learns our address
+        _, ours = simulator.recvfrom(2048)
+        frame = _flying_sim().frame_datagram()
+        # WHEN both send a valid frame
+        stray.sendto(frame, ours)
+        simulator.sendto(frame, ours)
+        got = []
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:
+            got = link.receive(0.1)
+        # THEN only the simulator's is decoded; the other is counted
+        assert len(got) == 1 and link.foreign == 1
+    finally:
+        link.close()
+        simulator.close()
+        stray.close()

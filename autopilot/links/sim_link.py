@@ -84,7 +84,10 @@ class SimLink:
     """Receive sensor frames from, and send rotor commands to, the simulator."""
 
     def __init__(self, url: str, system_id: int):
-        self.address = parse_sim_url(url)
+        host, port = parse_sim_url(url)
+        # Resolved once: only datagrams from this address are the simulator's.
+        self.address = (socket.gethostbyname(host), port)
+        self.foreign = 0          # datagrams from any other sender, dropped unread
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if self.address[0] in LOOPBACK_HOSTS else "0.0.0.0", 0))
         self.wire = Encoder(system_id, AUTOPILOT_COMPONENT_ID)
@@ -119,19 +122,22 @@ class SimLink:
     def receive(self, timeout_s: float) -> list[SensorFrame]:
         """Frames that arrived; waits up to `timeout_s` for the first datagram."""
         frames = []
-        sock = self.sock
+        sock, simulator = self.sock, self.address
         sock.settimeout(timeout_s)
         try:
-            data = sock.recv(2048)
+            data, sender = sock.recvfrom(2048)
         except (socket.timeout, ConnectionRefusedError):
             return frames
         sock.setblocking(False)
         while True:
-            frame = self.decoder.decode(data, time.perf_counter_ns())
-            if frame is not None:
-                frames.append(frame)
+            if sender == simulator:
+                frame = self.decoder.decode(data, time.perf_counter_ns())
+                if frame is not None:
+                    frames.append(frame)
+            else:   # anyone can send to our port: only the simulator flies the vehicle
+                self.foreign += 1
             try:
-                data = self.sock.recv(2048)
+                data, sender = sock.recvfrom(2048)
             except (BlockingIOError, ConnectionRefusedError):
                 return frames
 
