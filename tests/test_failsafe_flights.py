@@ -159,7 +159,7 @@ def circle_until_fault(stack: Stack) -> float:
 def said_at_s(stack: Stack, text: str) -> float:
     """The simulated time [s] at which the autopilot said `text` (its log stamps each
     status text with it)."""
-    found = re.search(rf"t=([0-9.]+) s: {re.escape(text)}", stack.log("autopilot"))
+    found = re.search(rf"{re.escape(text)} \[t=([0-9.]+) s\]", stack.log("autopilot"))
     assert found, f"the autopilot never said {text!r}"
     return float(found.group(1))
 
