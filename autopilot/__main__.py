@@ -1,6 +1,6 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--instance N] [--params FILE] [--stage-times FILE]
+[--instance N] [--params FILE] [--stage-times FILE] [--signing-key FILE]
 
 Parameters set from a ground station persist in --params (default: one file per instance
 under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
@@ -12,7 +12,14 @@ it), and on its instance's own simulator link (no --sim) the instance's lock as 
 (``autopilot.lock`` in the instance's state folder, where the default parameter file is:
 so a spawned flight's autopilot with its own --params still meets one left running). A
 second one exits with status 1 naming the instance and the PID that holds it. A UDP input
-(``--gcs udpin:...``) taken by another process is refused the same way."""
+(``--gcs udpin:...``) taken by another process is refused the same way.
+
+MAVLink 2 signing on the ground-station links (``autopilot.links.signing``): with
+--signing-key FILE, or without it when ``signing.key`` exists beside the parameter file,
+every ground-station packet is signed and only signed ones are taken. The key file
+(one line: 64 hex digits, or a passphrase) must be the owner's alone (``chmod 600``):
+anything else stops the start with status 2, naming the file, never the key. A key set
+by SETUP_SIGNING is kept in the same file."""
 from __future__ import annotations
 
 import argparse
@@ -57,6 +64,11 @@ def main(argv=None) -> int:
                              "~/.local/state/quadpilot/instance_N/params.txt)")
     parser.add_argument("--stage-times", type=Path, default=None, metavar="FILE",
                         help="write where each control cycle's time went (JSON) at exit")
+    parser.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                        help="MAVLink 2 signing key of the ground-station links: one line, "
+                             "64 hex digits or a passphrase (its SHA-256, as MAVProxy's "
+                             "'signing key'), mode 0600; SETUP_SIGNING writes it (default: "
+                             "signing.key beside the parameter file, used if it exists)")
     args = parser.parse_args(argv)
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
@@ -78,6 +90,17 @@ def main(argv=None) -> int:
             print(f"autopilot: cannot take the lock {path}: {e.strerror or e}",
                   file=sys.stderr)
             return 1
+
+    # The key before the flight code too: a key file open to others stops the start now.
+    from autopilot.links import signing
+    key_path = args.signing_key or params_path.with_name(signing.KEY_FILE_NAME)
+    signing_key = None
+    if args.signing_key is not None or key_path.exists():
+        try:
+            signing_key = signing.load_key(key_path)
+        except signing.SigningKeyError as e:
+            print(f"autopilot: {e}", file=sys.stderr)
+            return 2
 
     from autopilot import parameters
     from autopilot.app import Autopilot, AutopilotConfig
@@ -114,7 +137,7 @@ def main(argv=None) -> int:
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
             system_id=args.instance + 1,
             param_defaults=defaults, params_persisted=persisted, params_path=params_path,
-            stage_times=args.stage_times)
+            stage_times=args.stage_times, signing_key=signing_key, signing_key_path=key_path)
         autopilot = Autopilot(cfg)
     except PortInUse as e:
         print(f"autopilot: {e.strerror}", file=sys.stderr)
@@ -130,7 +153,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
-          f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}", file=sys.stderr)
+          f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, signing "
+          + (f"on (key file {key_path})" if signing_key else "off"), file=sys.stderr)
     try:
         autopilot.run()
     finally:

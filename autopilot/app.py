@@ -66,6 +66,8 @@ class AutopilotConfig:
     params_persisted: dict[str, float] = field(default_factory=dict)  # set ones, from the file
     params_path: Path | None = None          # where PARAM_SETs persist (None: nowhere)
     stage_times: Path | None = None          # write StageTimes' summary here at exit
+    signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on
+    signing_key_path: Path | None = None     # where SETUP_SIGNING's key is kept
 
 
 class Autopilot:
@@ -74,7 +76,7 @@ class Autopilot:
     def __init__(self, cfg: AutopilotConfig):
         self.cfg = cfg
         self.sim = SimLink(cfg.sim_url, cfg.system_id)
-        self.gcs = GcsLinks(cfg.gcs_urls, cfg.system_id)
+        self.gcs = GcsLinks(cfg.gcs_urls, cfg.system_id, signing_key=cfg.signing_key)
         self.params = ParamServer(self.gcs.mav, cfg.param_defaults, cfg.params_persisted,
                                   save=cfg.params_path, is_armed=lambda: self.core.commander.armed)
         self.core = FlightCore(cfg.vehicle, cfg.controller, cfg.estimator, self.params.values)
@@ -85,7 +87,8 @@ class Autopilot:
         self.publisher = TelemetryPublisher(self.gcs.mav, cfg.system_id, self.missions,
                                             self.load, self.cycles)
         self.service = GcsService(self.core, self.gcs, self.params, self.missions,
-                                  self.publisher, cfg.system_id)
+                                  self.publisher, cfg.system_id,
+                                  signing_key_path=cfg.signing_key_path)
         self.running = True
         # lockstep bookkeeping
         self.last_frame_usec = -1
@@ -290,7 +293,9 @@ class Autopilot:
               f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
               f"malformed sim {self.sim.malformed}, non-finite sim {self.sim.decoder.non_finite}, "
               f"foreign sim {self.sim.foreign}, "
-              f"gcs {self.gcs.malformed}, offboard setpoints "
+              f"gcs {self.gcs.malformed}, unsigned refused {self.gcs.unsigned_refused}, "
+              f"bad signatures {self.gcs.bad_signatures}, replayed {self.gcs.replayed}, "
+              f"offboard setpoints "
               f"refused {self.service.refused_setpoints}, handler errors {self.service.handler_errors}, "
               f"frame errors {self.frame_errors}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",

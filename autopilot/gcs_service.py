@@ -7,18 +7,25 @@ telemetry publisher; PARAM_* by the parameter server, its values put in force by
 core; MISSION_* by the mission server, whose events become core calls; offboard
 setpoints are parsed and handed over, or refused with a reason. A handler that raises
 is answered with the protocol's failure (COMMAND_ACK FAILED, MISSION_ACK ERROR), said,
-counted, and the flight goes on: no message may end the process.
+counted, and the flight goes on: no message may end the process. SETUP_SIGNING sets or
+clears the links' signing key (``_setup_signing``).
+
+With signing on, the links' parsers refuse unsigned and replayed messages before any
+handler here sees them (``GcsLinks.poll`` yields only what checked), so everything
+below, the datalink's HEARTBEAT (COM_DL_LOSS_T) included, hears signed messages only.
 """
 from __future__ import annotations
 
 import sys
 import traceback
+from pathlib import Path
 
 from autopilot import telemetry
 from autopilot.commander import InvalidParam, command_integer, command_param
 from autopilot.core import FlightCore
+from autopilot.links import signing
 from autopilot.links.gcs_link import GcsLinks
-from autopilot.links.mavlink import mavlink
+from autopilot.links.mavlink import AUTOPILOT_COMPONENT_ID, mavlink
 from autopilot.mission.protocol import CurrentRequested, MissionReplaced, MissionServer
 from autopilot.offboard import Refusal, parse_position_target
 from autopilot.parameters import ParamServer
@@ -36,13 +43,15 @@ class GcsService:
     """Ground-station messages in, answers out (through `links`)."""
 
     def __init__(self, core: FlightCore, links: GcsLinks, params: ParamServer,
-                 missions: MissionServer, publisher: TelemetryPublisher, system_id: int):
+                 missions: MissionServer, publisher: TelemetryPublisher, system_id: int,
+                 signing_key_path: Path | None = None):
         self.core = core
         self.links = links
         self.params = params
         self.missions = missions
         self.publisher = publisher
         self.system_id = system_id
+        self.signing_key_path = signing_key_path   # where SETUP_SIGNING's key is kept
         self.handler_errors = 0          # messages whose handler raised
         self.refused_setpoints = 0
         self._last_refusal = None        # (type_mask, frame) of the last refused setpoint
@@ -51,6 +60,7 @@ class GcsService:
             "COMMAND_LONG": self._command, "COMMAND_INT": self._command,
             "SET_POSITION_TARGET_LOCAL_NED": self._offboard_setpoint,
             "HEARTBEAT": self._heartbeat,
+            "SETUP_SIGNING": self._setup_signing,
         }
 
     def serve(self, wall_s: float) -> None:
@@ -131,6 +141,54 @@ class GcsService:
         the operator's link)."""
         if msg.type == mavlink.MAV_TYPE_GCS:
             self.core.gcs_heartbeat(wall_s)
+
+    # -- signing -------------------------------------------------------------------------
+    def _setup_signing(self, link, msg, wall_s: float) -> None:
+        """SETUP_SIGNING addressed to this autopilot, from a trusted link: with signing
+        on, a correctly signed one (an unsigned one never gets here: the parser refused
+        it); with signing off, any (no key, no trust to keep: MAVProxy's ``signing
+        setup`` sends it unsigned). A key: taken at once on every link, the timestamp
+        the larger of ours and initial_timestamp, the key file written (0600, 64 hex
+        digits). An all-zero key with timestamp 0: signing off, the key file removed
+        (common.xml). Said in a STATUSTEXT; the key never is."""
+        if msg.target_system != self.system_id \
+                or msg.target_component not in (0, AUTOPILOT_COMPONENT_ID):
+            return
+        if self.links.signing and not msg.get_signed():
+            return     # never while only RADIO_STATUS may come unsigned; kept so that
+            #            widening signing.ALLOWED_UNSIGNED cannot let a key in unsigned
+        key = bytes(msg.secret_key)
+        path = self.signing_key_path
+        if signing.is_disable_request(key, msg.initial_timestamp):
+            self.links.disable_signing()
+            try:
+                if path is not None:
+                    signing.remove_key(path)
+            except OSError as e:
+                print(f"autopilot: cannot remove the signing key file {path}: "
+                      f"{e.strerror or e}", file=sys.stderr)
+                self._say(mavlink.MAV_SEVERITY_WARNING, "Signing key file not removed")
+            self._say(mavlink.MAV_SEVERITY_NOTICE, "Signing disabled")
+            return
+        if not any(key):    # a zero key with a timestamp: no secret at all
+            self._say(mavlink.MAV_SEVERITY_WARNING, "Signing setup refused: zero key")
+            return
+        if msg.initial_timestamp > signing.MAX_TIMESTAMP:
+            self._say(mavlink.MAV_SEVERITY_WARNING, "Signing setup refused: timestamp")
+            return
+        # On at once (the STATUSTEXT below goes out signed), saved after: a key that
+        # cannot be saved still protects this run, and says so.
+        self.links.enable_signing(key, msg.initial_timestamp)
+        self._say(mavlink.MAV_SEVERITY_NOTICE, "Signing enabled")
+        if path is None:
+            self._say(mavlink.MAV_SEVERITY_WARNING, "Signing key not saved (no key file)")
+            return
+        try:
+            signing.save_key(path, key)
+        except OSError as e:
+            print(f"autopilot: cannot write the signing key file {path}: "
+                  f"{e.strerror or e}", file=sys.stderr)
+            self._say(mavlink.MAV_SEVERITY_WARNING, "Signing key not saved: until restart")
 
     # -- offboard ------------------------------------------------------------------------
     def _offboard_setpoint(self, link, msg, wall_s: float) -> None:

@@ -4,13 +4,29 @@
 Each outgoing message is packed once (one sequence counter for the vehicle) and the
 same bytes go to every link; a reply goes back only to the link its request came on.
 A UDP input link is this process's alone (``open_connection``: no SO_REUSEADDR).
-Messages are queued and ``flush()`` writes them as few datagrams as possible (up to
+Messages are packed when queued (a message that cannot be packed raises in the
+handler that made it) and ``flush()`` writes them as few datagrams as possible (up to
 MAX_DATAGRAM_BYTES each), as PX4 does: on one machine every datagram wakes the
-receiver, and in lockstep that costs more than the packing. Undecodable input is
+receiver, and in lockstep that costs more than the packing. They are written in the
+order they were packed (runs for every link and runs of replies to one link), so
+sequence numbers and signing timestamps rise in the order a ground station receives
+them: written out of order, a reply packed before a STATUSTEXT would come after it with
+the older timestamp, and a signing receiver refuses it as a replay. Undecodable input is
 dropped and counted.
+
+MAVLink 2 signing (``enable_signing``; the key and the rules: ``links/signing.py``) is
+pymavlink's: the shared encoder signs every outgoing packet (one link id, 0, and one
+timestamp for all links: the same bytes go to each), and each link's parser checks what
+comes in, with one table of stream timestamps (link id, system, component) for all
+links, as PX4 shares its ``mavlink_signing_streams`` between instances: a packet
+replayed on another link is as old there as on its own. What the parser refuses comes
+out as BAD_DATA "Invalid signature" and is counted apart from malformed input:
+``unsigned_refused``, ``bad_signatures`` (wrong key or altered), ``replayed`` (a
+timestamp not newer than its stream's last one, or a new stream over a minute behind).
 """
 from __future__ import annotations
 
+from autopilot.links import signing
 from autopilot.links.mavlink import encoder, mavlink, mavutil, open_connection
 
 __all__ = ["GcsLinks", "default_gcs_urls", "MAX_DATAGRAM_BYTES"]
@@ -27,7 +43,7 @@ def default_gcs_urls(instance: int) -> list[str]:
 class GcsLinks:
     """A set of ground-station connections sharing one encoder."""
 
-    def __init__(self, urls: list[str], system_id: int):
+    def __init__(self, urls: list[str], system_id: int, signing_key: bytes | None = None):
         self.system_id = system_id
         self.mav = encoder(system_id)
         self.links = []
@@ -38,33 +54,93 @@ class GcsLinks:
             self.close()
             raise
         self.malformed = 0
-        self._queue: list[bytes] = []          # for every link
-        self._replies: dict[object, list[bytes]] = {}
+        self.unsigned_refused = 0      # signing on: unsigned, and not allowed unsigned
+        self.bad_signatures = 0        # signed, but not with our key (or altered)
+        self.replayed = 0              # signed, but not newer than its stream's last
+        # (link, packet) in the order packed; link None: for every link
+        self._outbox: list[tuple[object, bytes]] = []
+        # (link id, system, component) -> newest timestamp taken, for every link
+        self._streams: dict[tuple[int, int, int], int] = {}
+        self._failed_check: str | None = None   # why the last signature check failed
+        for link in self.links:
+            _guard_stream_timestamps(link.mav, self)
+        if signing_key is not None:
+            self.enable_signing(signing_key)
 
     def close(self) -> None:
         for link in self.links:
             link.close()
 
+    # -- signing ---------------------------------------------------------------------
+    @property
+    def signing(self) -> bool:
+        """Whether outgoing packets are signed and incoming ones must be."""
+        return self.mav.signing.secret_key is not None
+
+    def signing_timestamp(self) -> int:
+        """The newest signing timestamp known: sent, taken in, or the wall clock's."""
+        return max([signing.timestamp_now(), self.mav.signing.timestamp,
+                    *(link.mav.signing.timestamp for link in self.links)])
+
+    def enable_signing(self, key: bytes, initial_timestamp: int = 0) -> None:
+        """Sign from the next packet on, and refuse what is not signed with `key`
+        (except ``signing.ALLOWED_UNSIGNED``), on every link. The timestamp goes on from
+        the largest of ours and `initial_timestamp` (SETUP_SIGNING's)."""
+        if len(key) != signing.KEY_BYTES:
+            raise ValueError(f"a signing key has {signing.KEY_BYTES} bytes, not {len(key)}")
+        if not 0 <= initial_timestamp <= signing.MAX_TIMESTAMP:
+            raise ValueError("a signing timestamp beyond 48 bits")
+        timestamp = max(self.signing_timestamp(), int(initial_timestamp))
+        key = bytes(key)
+        for mav, sign in ((self.mav, True), *((link.mav, False) for link in self.links)):
+            mav.signing.secret_key = key
+            mav.signing.sign_outgoing = sign       # the links' own packers are unused
+            mav.signing.link_id = 0
+            mav.signing.timestamp = timestamp
+            mav.signing.allow_unsigned_callback = signing.allow_unsigned
+            mav.signing.stream_timestamps = self._streams
+
+    def disable_signing(self) -> None:
+        """Send unsigned and take everything again (the stream table is kept: a later
+        key still refuses what was already taken)."""
+        for mav in (self.mav, *(link.mav for link in self.links)):
+            mav.signing.secret_key = None
+            mav.signing.sign_outgoing = False
+            mav.signing.allow_unsigned_callback = None
+
+    def _sync_timestamps(self) -> None:
+        """One timestamp for the vehicle: at least the wall clock's (an idle link must
+        not fall a minute behind a ground station's clock: its new-stream check would
+        refuse us; MAVProxy's signing module keeps up with its clock the same way) and
+        at least the newest one taken in (the spec)."""
+        timestamp = self.signing_timestamp()
+        self.mav.signing.timestamp = timestamp
+        for link in self.links:
+            link.mav.signing.timestamp = timestamp
+
     def send(self, msg) -> None:
         """To every link (queued until ``flush``)."""
-        self._queue.append(msg.pack(self.mav))
+        self._outbox.append((None, msg.pack(self.mav)))
 
     def reply(self, link, msg) -> None:
         """To the link a request came from (queued until ``flush``)."""
-        self._replies.setdefault(link, []).append(msg.pack(self.mav))
+        self._outbox.append((link, msg.pack(self.mav)))
 
     def flush(self) -> None:
-        """Write what is queued, packed into as few datagrams as fit."""
-        if self._queue:
-            for chunk in _chunks(self._queue):
-                for link in self.links:
+        """Write what is queued, in the order it was packed, each run of packets for
+        the same links in as few datagrams as fit."""
+        outbox, self._outbox = self._outbox, []
+        start = 0
+        for i in range(1, len(outbox) + 1):
+            if i < len(outbox) and outbox[i][0] is outbox[start][0]:
+                continue
+            target = outbox[start][0]
+            for chunk in _chunks([packet for _, packet in outbox[start:i]]):
+                for link in (self.links if target is None else (target,)):
                     link.write(chunk)
-            self._queue = []
-        if self._replies:
-            for link, packets in self._replies.items():
-                for chunk in _chunks(packets):
-                    link.write(chunk)
-            self._replies = {}
+            start = i
+        if self.signing:
+            self._sync_timestamps()   # for the packets packed from now on
 
     def poll(self):
         """Yield (link, message) for everything that has arrived, draining each link."""
@@ -74,7 +150,7 @@ class GcsLinks:
                 if msg is None:
                     break
                 if msg.get_type() == "BAD_DATA":
-                    self.malformed += 1
+                    self._count_bad(msg)
                     continue
                 yield link, msg
             if _is_datagram_link(link) and link.mav.buf_len() > 0:
@@ -83,6 +159,59 @@ class GcsLinks:
                 # parser eat the next datagrams (the next commands) as its tail.
                 _reset_parser(link.mav)
                 self.malformed += 1
+
+    def _count_bad(self, msg) -> None:
+        if msg.reason != "Invalid signature":     # pymavlink's MAVError for a refusal
+            self.malformed += 1
+        elif not _signed(msg.data):
+            self.unsigned_refused += 1
+        elif self._failed_check == "replayed":
+            self.replayed += 1
+        else:
+            self.bad_signatures += 1
+        self._failed_check = None
+
+
+def _signed(packet) -> bool:
+    """Whether a packet's header says it is signed (MAVLink 2, incompat flag 0x01)."""
+    return len(packet) > 2 and packet[0] == mavlink.PROTOCOL_MARKER_V2 \
+        and bool(packet[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+
+
+def _guard_stream_timestamps(mav, links: GcsLinks) -> None:
+    """Wrap pymavlink's ``check_signature`` on `mav` (a link's parser) so that a packet
+    whose signature does not check leaves its stream's timestamp as it was, and say why
+    a check failed (``links._failed_check``).
+
+    pymavlink 2.4.50 stores the packet's timestamp for its stream BEFORE it compares
+    the signature (the fix of pymavlink issue #961, PR #1087, moved the update there),
+    so one forged packet with the timestamp of a ground station's stream (link id,
+    system and component are plain text) set far ahead would make every true packet of
+    that stream "old" from then on: the ground station locked out. The C library's
+    ``mavlink_signature_check`` (mavlink_helpers.h) compares the signature first and
+    only then checks and updates the stream's timestamp."""
+    check = mav.check_signature
+
+    def check_signature(msgbuf, src_system, src_component):
+        stream = (msgbuf[-13], src_system, src_component)
+        streams = mav.signing.stream_timestamps
+        before = streams.get(stream)
+        ok = check(msgbuf, src_system, src_component)
+        if not ok:
+            sent = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+            if before is not None and sent <= before:
+                links._failed_check = "replayed"       # refused before the signature
+            elif before is None and sent + 6_000_000 < mav.signing.timestamp:
+                links._failed_check = "replayed"       # a new stream over a minute old
+            else:
+                links._failed_check = "bad signature"
+            if before is None:
+                streams.pop(stream, None)
+            else:
+                streams[stream] = before
+        return ok
+
+    mav.check_signature = check_signature
 
 
 def _chunks(packets: list[bytes]):
