@@ -73,7 +73,8 @@ class Vehicle:
 
 def child_commands(args: argparse.Namespace, i: int, out: Path) -> list[tuple[str, list[str]]]:
     """Instance i's simulator and autopilot (fly_circle's, with this vehicle's folder)."""
-    one = argparse.Namespace(**{**vars(args), "instance": i, "seed": args.seed + i, "out": out})
+    one = argparse.Namespace(**{"sim_args": [], "autopilot_args": [], **vars(args),
+                                "instance": i, "seed": args.seed + i, "out": out})
     return fly_circle.child_commands(one)
 
 

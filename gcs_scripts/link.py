@@ -21,7 +21,10 @@ __all__ = ["DEFAULT_CONNECT", "HEARTBEAT_TIMEOUT_S", "GcsLink", "LinkError", "re
 
 mavlink = mavutil.mavlink
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"   # the SDK/script port the autopilot sends to
-HEARTBEAT_TIMEOUT_S = 10.0
+# An autopilot's start (imports, the compiled kernels' cache) takes 3-4 s here, and twice
+# that on a core it shares with a busy process (tests/test_realtime_starved.py): 10 s
+# was once not enough.
+HEARTBEAT_TIMEOUT_S = 30.0
 
 
 class LinkError(RuntimeError):

@@ -575,6 +575,16 @@ class Stack:
         self.gcs.wait("SYS_STATUS", timeout_s, lambda m: m.onboard_control_sensors_health & gps)
         self.gcs.wait("GPS_GLOBAL_ORIGIN", timeout_s)
 
+    def take_off_and_hover(self) -> None:
+        """Healthy, armed, NAV_TAKEOFF to the default 2.5 m, and settled there."""
+        self.wait_healthy()
+        self.arm()
+        nan = math.nan
+        assert self.gcs.command_once(mavlink.MAV_CMD_NAV_TAKEOFF,
+                                     [0, 0, 0, nan, nan, nan, nan]) == mavlink.MAV_RESULT_ACCEPTED
+        self.gcs.wait("LOCAL_POSITION_NED", 30,
+                      lambda m: abs(m.z + 2.5) < 0.02 and abs(m.vz) < 0.02)
+
     def arm(self, timeout_s: float = 20.0) -> None:
         """Arm, retrying (as a GCS would) while the estimator is not ready."""
         deadline = time.monotonic() + timeout_s

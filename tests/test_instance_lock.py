@@ -21,7 +21,6 @@ from autopilot.links.mavlink import PortInUse, encoder, mavlink as M, mavutil, o
 from gcs_scripts.spawn import Children
 from stack import PROJECT, GcsClient, Stack, free_udp_port, wait_until
 
-NAN = math.nan
 HOLD = 4 << 16 | 3 << 24   # PX4 custom_mode: AUTO (4) / LOITER (3), a finished takeoff
 START_S = 60.0     # wall: an autopilot's start (imports ~3 s) on a loaded 2-core machine
 
@@ -154,11 +153,7 @@ def test_a_second_autopilot_of_a_flying_vehicle_refuses_and_the_first_flies_on(t
     with Stack(tmp_path, truth=False, instance=0) as stack:
         gcs = stack.gcs
         # GIVEN instance 0 hovering 2.5 m up after a takeoff, in Hold (the takeoff done)
-        stack.wait_healthy()
-        stack.arm()
-        assert gcs.command_once(M.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, NAN, NAN, NAN, NAN]) == \
-            M.MAV_RESULT_ACCEPTED
-        gcs.wait("LOCAL_POSITION_NED", 30, lambda m: abs(m.z + 2.5) < 0.02 and abs(m.vz) < 0.02)
+        stack.take_off_and_hover()
         gcs.wait("HEARTBEAT", 30, lambda m: m.type == M.MAV_TYPE_QUADROTOR
                  and m.custom_mode == HOLD)
         first = gcs.vehicle_address

@@ -35,7 +35,6 @@ import pytest
 
 from stack import Stack, mavlink as M
 
-NAN = math.nan
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 SET_MODE = M.MAV_CMD_DO_SET_MODE
@@ -138,11 +137,7 @@ def flying(tmp_path_factory):
     Yields (stack, streamer)."""
     with Stack(tmp_path_factory.mktemp("offboard"), truth=False, sim_args=SIM_ARGS) as stack:
         gcs = stack.gcs
-        stack.wait_healthy()
-        stack.arm()
-        assert gcs.command_once(M.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, NAN, NAN, NAN, NAN]) == \
-            M.MAV_RESULT_ACCEPTED
-        gcs.wait("LOCAL_POSITION_NED", 30, lambda m: abs(m.z + 2.5) < 0.02 and abs(m.vz) < 0.02)
+        stack.take_off_and_hover()
         streamer = Streamer(gcs)
         yield stack, streamer
         assert stack.exit_codes is None, "the stack stopped early"

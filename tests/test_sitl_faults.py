@@ -27,6 +27,7 @@ from sitl.faults import (GLITCH_M, DelayLine, FaultSchedule, FaultSpecError, Lin
 from sitl.sensors import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG,
                           load_sensor_config)
 from sitl.server import ARMED_FLAG, FRAME_US, Simulation
+from test_sitl_stage_times import derivative_specific_force
 from test_sitl_wire import Answerer, SitlProcess, _messages  # noqa: F401
 from test_gcs_spawn import (SLEEPER, _mission_file, fake_autopilot,  # noqa: F401 (fixtures)
                             keep_signal_handlers)
@@ -320,17 +321,8 @@ def test_the_accelerometer_agrees_with_the_derivative_under_a_motor_fault_bit_fo
         w = [rng.uniform(0.0, 877.0) for _ in range(4)]
         c.set_rotor_efficiency([rng.choice([1.0, 0.0, rng.random()]) for _ in range(4)])
         # WHEN the specific force is taken directly and from the derivative, rotated
-        d = state_derivative(x, w, c)
-        fx, fy, fz = d[3], d[4], d[5] + c.g
-        qw, qx, qy, qz = x[6:10]
-        want = ((1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy + qw * qz) * fy
-                + 2 * (qx * qz - qw * qy) * fz,
-                2 * (qx * qy - qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy
-                + 2 * (qy * qz + qw * qx) * fz,
-                2 * (qx * qz + qw * qy) * fx + 2 * (qy * qz - qw * qx) * fy
-                + (1 - 2 * (qx * qx + qy * qy)) * fz)
         # THEN they are the same doubles
-        assert specific_force_body(x, w, c) == want, i
+        assert specific_force_body(x, w, c) == derivative_specific_force(x, w, c), i
 
 
 def test_under_a_motor_fault_the_hover_command_no_longer_holds_height():

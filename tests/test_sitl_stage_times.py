@@ -239,14 +239,19 @@ def test_the_specific_force_is_the_derivative_s_acceleration_bit_for_bit():
     for i, (x, omega, _) in enumerate(_random_cases(2000, seed=3)):
         # WHEN the accelerometer's specific force is taken from the written-out formula
         # and from state_derivative's acceleration plus gravity, rotated into the body
-        d = state_derivative(x, omega, c)
-        fx, fy, fz = d[3], d[4], d[5] + c.g
-        qw, qx, qy, qz = x[6:10]
-        want = ((1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy + qw * qz) * fy
-                + 2 * (qx * qz - qw * qy) * fz,
-                2 * (qx * qy - qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy
-                + 2 * (qy * qz + qw * qx) * fz,
-                2 * (qx * qz + qw * qy) * fx + 2 * (qy * qz - qw * qx) * fy
-                + (1 - 2 * (qx * qx + qy * qy)) * fz)
         # THEN they are the same doubles
-        assert specific_force_body(x, omega, c) == want, i
+        assert specific_force_body(x, omega, c) == derivative_specific_force(x, omega, c), i
+
+
+def derivative_specific_force(x, omega, c):
+    """The accelerometer's reading built from ``state_derivative``: its acceleration plus
+    gravity, rotated world -> body with the transpose of the attitude's rotation."""
+    d = state_derivative(x, omega, c)
+    fx, fy, fz = d[3], d[4], d[5] + c.g
+    qw, qx, qy, qz = x[6:10]
+    return ((1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy + qw * qz) * fy
+            + 2 * (qx * qz - qw * qy) * fz,
+            2 * (qx * qy - qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy
+            + 2 * (qy * qz + qw * qx) * fz,
+            2 * (qx * qz + qw * qy) * fx + 2 * (qy * qz - qw * qx) * fy
+            + (1 - 2 * (qx * qx + qy * qy)) * fz)

@@ -206,18 +206,14 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("GF_ACTION", "", 0, 5,
               "Geofence breach: 0 none, 1 warn, 2 Hold, 3 Return, 4 terminate, 5 Land",
               "live", FailsafeSettings.fence_action, allowed=(0, 1, 2, 3, 4, 5)),
-    ParamSpec("FD_FAIL_R", "deg", 0.0, 180.0,
-              "Failure detector: roll beyond this for FD_FAIL_R_TTRI terminates the flight "
-              "(motors off); 0 off", "live", FailsafeSettings.fail_roll_deg),
-    ParamSpec("FD_FAIL_P", "deg", 0.0, 180.0,
-              "Failure detector: pitch beyond this for FD_FAIL_P_TTRI terminates the flight "
-              "(motors off); 0 off", "live", FailsafeSettings.fail_pitch_deg),
-    ParamSpec("FD_FAIL_R_TTRI", "s", 0.02, 5.0,
-              "Failure detector: how long the roll must stay beyond FD_FAIL_R", "live",
-              FailsafeSettings.fail_roll_s),
-    ParamSpec("FD_FAIL_P_TTRI", "s", 0.02, 5.0,
-              "Failure detector: how long the pitch must stay beyond FD_FAIL_P", "live",
-              FailsafeSettings.fail_pitch_s),
+    *(spec for a, axis in (("R", "roll"), ("P", "pitch")) for spec in (
+        ParamSpec(f"FD_FAIL_{a}", "deg", 0.0, 180.0,
+                  f"Failure detector: {axis} beyond this for FD_FAIL_{a}_TTRI terminates "
+                  "the flight (motors off); 0 off", "live",
+                  getattr(FailsafeSettings, f"fail_{axis}_deg")),
+        ParamSpec(f"FD_FAIL_{a}_TTRI", "s", 0.02, 5.0,
+                  f"Failure detector: how long the {axis} must stay beyond FD_FAIL_{a}",
+                  "live", getattr(FailsafeSettings, f"fail_{axis}_s")))),
 )
 
 _BY_NAME = {s.name: s for s in PARAMS}
