@@ -97,6 +97,9 @@ class Autopilot:
         self.time_jumps = 0          # frames refused for jumping ahead (see _jumps_ahead)
         self._jump_usec: int | None = None   # a jump ahead not yet confirmed
         self._jump_seen = 0
+        self.resyncs = 0             # times the simulator's resends set the clock back
+        self._stale_usec: int | None = None  # the stale frame seen last, and how often
+        self._stale_seen = 0
         self.skipped_frames = 0          # new frames estimated but not controlled (backlog)
         self.frame_errors = 0            # sensor frames whose handling raised
         self._behind_said = (0, 0)       # (late cycles, skipped frames) last said
@@ -178,7 +181,7 @@ class Autopilot:
                 if newest is None:   # the simulator lost our answer: the same again
                     self._answer_again(frame)
                 continue
-            if frame.time_usec < self.last_frame_usec:
+            if frame.time_usec < self.last_frame_usec and not self._resync(frame.time_usec):
                 self.stale_frames += 1
                 continue
             if self._jumps_ahead(frame.time_usec):
@@ -200,6 +203,22 @@ class Autopilot:
             newest = frame
         if newest is not None:
             self._control_frame(newest)
+
+    def _resync(self, time_usec: int) -> bool:
+        """Whether an older frame than the last flown is the simulator's own after all:
+        a lockstep simulator resends the frame it waits for, so the same older frame
+        JUMP_CONFIRM_FRAMES times in a row means the newer one we flew was not its (a
+        stray or corrupt datagram, a few ms ahead: within the jump limit). Answering it
+        again unstalls the lockstep; the estimator takes the step back in time as a gap."""
+        if time_usec != self._stale_usec:
+            self._stale_usec, self._stale_seen = time_usec, 0
+        self._stale_seen += 1
+        if self._stale_seen < JUMP_CONFIRM_FRAMES:
+            return False
+        self._stale_usec, self._stale_seen = None, 0
+        self.resyncs += 1
+        self.last_frame_usec = time_usec - 1
+        return True
 
     def _jumps_ahead(self, time_usec: int) -> bool:
         """A frame more than MAX_FRAME_JUMP_US ahead of the last one flown is refused: one
@@ -289,10 +308,10 @@ class Autopilot:
             except OSError as e:
                 print(f"autopilot: cannot write {self.cfg.stage_times}: {e}", file=sys.stderr)
         print(f"autopilot: frames repeated {self.repeated_frames}, stale {self.stale_frames}, "
-              f"jumps ahead {self.time_jumps}, "
+              f"jumps ahead {self.time_jumps}, resyncs {self.resyncs}, "
               f"skipped {self.skipped_frames}, cycles over budget {self.load.overruns}, "
               f"malformed sim {self.sim.malformed}, non-finite sim {self.sim.decoder.non_finite}, "
-              f"foreign sim {self.sim.foreign}, "
+              f"implausible sim {self.sim.decoder.implausible}, foreign sim {self.sim.foreign}, "
               f"gcs {self.gcs.malformed}, unsigned refused {self.gcs.unsigned_refused}, "
               f"bad signatures {self.gcs.bad_signatures}, replayed {self.gcs.replayed}, "
               f"offboard setpoints "

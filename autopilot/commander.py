@@ -345,7 +345,8 @@ class Commander:
     def update(self, t_s: float, estimate: StateEstimate, reference,
                thrust_share: float | None = None, setpoints_streaming: bool = False,
                wall_s: float = 0.0, gcs_heard_wall_s: float | None = None,
-               imu_valid: bool = True, battery_remaining: float | None = None) -> None:
+               imu_valid: bool = True, battery_remaining: float | None = None,
+               specific_force_flu: tuple | None = None) -> None:
         """Failsafes, landed detection, auto-disarm, offboard loss, end of takeoff.
 
         reference: the reference flown last (FlatOutput or None; the flight core gives
@@ -357,7 +358,8 @@ class Commander:
         caller times it on the wall clock: link liveness).
         wall_s, gcs_heard_wall_s: the wall clock now and when a ground station's HEARTBEAT
         last came (None: never) [s]; imu_valid: this frame carried a finite IMU sample;
-        battery_remaining: the newest charge reading [0..1] (None: none): the failsafes'
+        battery_remaining: the newest charge reading [0..1] (None: none);
+        specific_force_flu: this frame's accelerometer [m/s^2, body FLU]: the failsafes'
         inputs (`autopilot.failsafe`)."""
         self._estimate = estimate
         self._streaming = setpoints_streaming
@@ -365,7 +367,7 @@ class Commander:
                               self.armed and not self.on_ground,
                               self.mode is FlightMode.AUTO_MISSION, imu_valid, estimate,
                               tuple(self.nav.home_m) if self.home_set else None,
-                              battery_remaining)
+                              battery_remaining, specific_force_flu)
         for trigger in self.failsafe.update(situation):
             self._act(trigger, t_s)
         for condition in self.failsafe.regained:   # said; the action in force goes on

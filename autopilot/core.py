@@ -117,7 +117,7 @@ class FlightCore:
         t = self._frame_time_s = frame.imu.time_s
         estimate = self.estimator.estimate() if flown_on is None else flown_on
         self._estimate = estimate
-        self._update_commander(t, estimate, wall_s, True)
+        self._update_commander(t, estimate, wall_s, True, frame.imu.accel_m_s2)
         self.command = self._rotor_command(t, estimate)
         self._mission_events(t)
         return self.command
@@ -134,7 +134,7 @@ class FlightCore:
         return self.command
 
     def _update_commander(self, t: float, estimate: StateEstimate, wall_s: float,
-                          imu_valid: bool) -> None:
+                          imu_valid: bool, specific_force_flu=None) -> None:
         cmd = self.commander
         if cmd.origin is None and self.estimator.origin is not None:
             cmd.set_origin(self.estimator.origin)
@@ -144,7 +144,8 @@ class FlightCore:
                    None if mix is None else
                    float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming,
                    wall_s, self._gcs_heard_wall_s, imu_valid,
-                   None if self._battery is None else self._battery.remaining_frac)
+                   None if self._battery is None else self._battery.remaining_frac,
+                   specific_force_flu)
 
     def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
         cmd = self.commander

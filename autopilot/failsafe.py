@@ -18,9 +18,11 @@ liveness and so a wall-clock matter):
   mission flies on.
 - battery: charge at or below ``BAT_LOW_THR`` warns; ``BAT_CRIT_THR`` ->
   ``COM_LOW_BAT_ACT`` (0 warn, 2 Land, 3 Return at critical and Land at emergency);
-  ``BAT_EMERGEN_THR`` -> Land (unless the action is 0). A battery state once reached is
-  kept for the flight (a pack does not recharge; a sagging voltage that recovers under
-  a lighter load must not toggle it).
+  ``BAT_EMERGEN_THR`` -> Land (unless the action is 0). A level counts once the
+  readings have stayed at or below it for ``BATTERY_CONFIRM_S`` (one glitched reading
+  of 0 % once latched an emergency for good), and is then kept for the flight (a pack
+  does not recharge; a sagging voltage that recovers under a lighter load must not
+  toggle it).
 - position: the estimate's position is not valid (no GPS in use) for
   ``COM_POS_FS_DELAY`` s -> Land without position: descend on the barometric height,
   level, heading held (PX4's Descend).
@@ -32,7 +34,12 @@ liveness and so a wall-clock matter):
   without attitude); a non-finite position alone: Land without position.
 - attitude (PX4's failure detector): roll beyond ``FD_FAIL_R`` for ``FD_FAIL_R_TTRI`` s
   or pitch beyond ``FD_FAIL_P`` for ``FD_FAIL_P_TTRI`` s -> flight termination: a
-  flipped or crashed vehicle never sits with its rotors running. PX4 guards this with
+  flipped or crashed vehicle never sits with its rotors running. The angles are the
+  estimate's, and also the accelerometer's tilt from gravity when it feels more than
+  half a g: in flight the specific force is the thrust, along body up, whatever the
+  attitude, so it can only point away from body up when the vehicle lies on its side
+  (measured: a tumble on a stopped rotor saturated the gyros, the estimate stayed near
+  level, and the vehicle lay at 96 deg with its rotors at full speed). PX4 guards this with
   the circuit breaker CBRK_FLIGHTTERM (off by default there); here it is on, since the
   simulator cannot be hurt and a tumbling vehicle under power is the worst outcome.
 """
@@ -49,6 +56,9 @@ __all__ = ["Action", "Condition", "FailsafeSettings", "Situation", "Trigger",
            "FailsafeMonitor", "IMU_LOSS_S"]
 
 IMU_LOSS_S = 0.2      # no finite IMU sample this long: the attitude is unknown [s]
+_FELT_G_M_S2 = 0.5 * 9.80665   # below this the accelerometer's direction means nothing
+BATTERY_CONFIRM_S = 1.0   # a battery level counts once every reading has been at or
+                          # below it this long [s]: one bad sample (0 %) must not latch
 
 
 class Action(enum.IntEnum):
@@ -108,7 +118,8 @@ class Situation:
     when a ground station's HEARTBEAT last came [s, wall clock], None: never;
     in_air: armed and not on the ground; in_mission: Mission mode; imu_valid: the frame
     carried a finite IMU sample; home_m: home [m, local ENU] (None: not set);
-    battery_remaining: charge left [0..1] (None or NaN: no battery monitor).
+    battery_remaining: charge left [0..1] (None or NaN: no battery monitor);
+    specific_force_flu: the frame's accelerometer reading (None: none).
     """
 
     t_s: float
@@ -121,6 +132,7 @@ class Situation:
     estimate: StateEstimate | None
     home_m: tuple | None
     battery_remaining: float | None
+    specific_force_flu: tuple | None = None   # the frame's accelerometer [m/s^2, body FLU]
 
 
 @dataclass(frozen=True)
@@ -141,6 +153,8 @@ class FailsafeMonitor:
         self.active: set[Condition] = set()
         self._since: dict = {}   # when a timed condition (or a tilt axis) began [s]
         self._battery_level = 0                    # 0 ok, 1 low, 2 critical, 3 emergency
+        self._battery_below: dict[int, float] = {}  # level -> since when readings are at
+                                                    # or below it [s]
         self._imu_valid_s: float | None = None     # the last finite IMU sample [s]
         self.regained: list[Condition] = []        # the link or position back this frame
 
@@ -220,8 +234,17 @@ class FailsafeMonitor:
         r = s.battery_remaining
         if r is None or not math.isfinite(r):
             return
-        level = 3 if r <= c.battery_emergency else 2 if r <= c.battery_critical \
+        reading = 3 if r <= c.battery_emergency else 2 if r <= c.battery_critical \
             else 1 if r <= c.battery_low else 0
+        below = self._battery_below
+        for lv in (1, 2, 3):
+            if reading >= lv:
+                below.setdefault(lv, s.t_s)
+            else:
+                below.pop(lv, None)
+        confirmed = [lv for lv, since in below.items()
+                     if s.t_s - since >= BATTERY_CONFIRM_S - 1e-9]
+        level = max(confirmed, default=0)
         if level <= self._battery_level:
             return                 # a pack does not recharge in flight: levels only rise
         self._battery_level = level
@@ -280,22 +303,29 @@ class FailsafeMonitor:
         only refuses arming (a vehicle on its side must not spin up)."""
         c = self.settings
         roll, pitch, _ = s.estimate.euler_rad
+        angles = [("roll", roll, ""), ("pitch", pitch, "")]
+        f = s.specific_force_flu
+        if f is not None and math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) > _FELT_G_M_S2:
+            # tilt from the gravity the accelerometer feels (FLU: at rest f = +g body up)
+            angles += [("roll", math.atan2(f[1], f[2]), " (accel)"),
+                       ("pitch", math.atan2(-f[0], math.hypot(f[1], f[2])), " (accel)")]
         tilted = False
-        for limit_deg, angle, after_s, axis in ((c.fail_roll_deg, roll, c.fail_roll_s, "roll"),
-                                                (c.fail_pitch_deg, pitch, c.fail_pitch_s,
-                                                 "pitch")):
+        for axis, angle, source in angles:
+            limit_deg, after_s = ((c.fail_roll_deg, c.fail_roll_s) if axis == "roll"
+                                  else (c.fail_pitch_deg, c.fail_pitch_s))
+            key = axis + source
             beyond = limit_deg > 0 and abs(math.degrees(angle)) > limit_deg
             tilted = tilted or beyond
             if not (beyond and s.armed):
-                self._since.pop(axis, None)
+                self._since.pop(key, None)
                 continue
-            since = self._since.setdefault(axis, s.t_s)
+            since = self._since.setdefault(key, s.t_s)
             if s.t_s - since >= after_s - 1e-9 and Condition.ATTITUDE not in self.active:
                 self.active.add(Condition.ATTITUDE)
                 triggers.append(Trigger(Condition.ATTITUDE, Action.TERMINATE,
                                         mavlink.MAV_SEVERITY_EMERGENCY,
                                         f"Attitude failure: {axis} "
-                                        f"{math.degrees(angle):.0f} deg, terminating"))
+                                        f"{math.degrees(angle):.0f} deg{source}, terminating"))
         if not s.armed:
             if tilted:
                 self.active.add(Condition.ATTITUDE)

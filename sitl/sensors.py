@@ -397,11 +397,23 @@ class GaussMarkov:
         return x
 
 
+#: Full-scale ranges of the simulated IMU (a usual MEMS part's, e.g. the ICM-42688's
+#: +-16 g and +-2000 deg/s): a reading beyond them saturates there, as the real one does
+#: (a vehicle spinning on a stopped rotor reads the range, not its true rate).
+ACCEL_RANGE_M_S2 = 16 * 9.80665
+GYRO_RANGE_RAD_S = math.radians(2000.0)
+
+
+def _clip(v: float, limit: float) -> float:
+    return limit if v > limit else (-limit if v < -limit else v)
+
+
 class Imu:
     """Accelerometer and gyroscope in body FRD.
 
     Per axis: truth + turn-on bias (drawn once) + random-walk bias + white noise
-    + vibration noise x (mean rotor speed / maximum)^2.
+    + vibration noise x (mean rotor speed / maximum)^2, saturated at the part's range
+    (ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S).
 
     Parameters
     ----------
@@ -464,7 +476,7 @@ class Imu:
         fx, fy, fz = specific_force_flu
         p, q, r = rates_flu
         if self._zero:   # FLU -> FRD: y and z change sign
-            return fx, -fy, -fz, p, -q, -r
+            return self._saturated(fx, -fy, -fz, p, -q, -r)
         b = self._bias
         if self._walking:
             b = self._bias = [bi + wi for bi, wi in zip(b, self._walk())]
@@ -476,7 +488,16 @@ class Imu:
             v0, v1, v2, v3, v4, v5 = self._vib()
             e0, e1, e2 = e0 + s * v0, e1 + s * v1, e2 + s * v2
             e3, e4, e5 = e3 + s * v3, e4 + s * v4, e5 + s * v5
-        return fx + e0, -fy + e1, -fz + e2, p + e3, -q + e4, -r + e5
+        return self._saturated(fx + e0, -fy + e1, -fz + e2, p + e3, -q + e4, -r + e5)
+
+    @staticmethod
+    def _saturated(ax, ay, az, gx, gy, gz) -> tuple[float, ...]:
+        a, g = ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
+        if -a <= ax <= a and -a <= ay <= a and -a <= az <= a \
+                and -g <= gx <= g and -g <= gy <= g and -g <= gz <= g:
+            return ax, ay, az, gx, gy, gz     # nearly always: no calls
+        return (_clip(ax, a), _clip(ay, a), _clip(az, a),
+                _clip(gx, g), _clip(gy, g), _clip(gz, g))
 
 
 class Magnetometer:

@@ -265,3 +265,44 @@ def test_an_imu_gone_in_flight_terminates_after_imu_loss_s(rig):
     assert not core.commander.armed and core.commander.terminated
     assert sent[-1][1] == [0.0] * 4
     assert any("no attitude" in text for _, text in core.commander.status)
+
+
+def test_a_stray_frame_a_little_ahead_is_undone_by_the_simulators_resends(rig):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    (good,) = frames(1)
+    # GIVEN a datagram 8 ms ahead of the true frame (within the jump limit: it is flown)
+    stray = dataclasses.replace(good, time_usec=good.time_usec + 8000)
+    ap._on_frames([stray])
+    # WHEN the lockstep simulator, still waiting for its frame, resends it (every 20 ms)
+    for _ in range(3):
+        ap._on_frames([good])
+    # THEN the third resend is taken as the simulator's own and answered: the lockstep
+    # moves on (before, every true frame was stale for ever), and the next frame flies
+    assert ap.resyncs == 1 and ap.stale_frames == 2
+    assert sent[-1][0] == good.time_usec
+    (after,) = frames(1)
+    ap._on_frames([after])
+    assert sent[-1][0] == after.time_usec
+
+
+@pytest.mark.parametrize("field, value", [("xgyro", 3.4e38), ("xgyro", 1000.0),
+                                          ("zacc", 1e6), ("ygyro", -41.0)])
+def test_a_reading_no_sensor_makes_is_refused_and_counted(rig, field, value):
+    ap, frames, sent = rig
+    for frame in frames(250):
+        ap._on_frames([frame])
+    (good,) = frames(1)
+    decoder = SimDecoder()
+    # GIVEN a frame with one finite reading beyond its sensor's range (+-40 rad/s gyro,
+    # +-20 g accelerometer): the fuzz harness's 3.4e38 drove the EKF past float32
+    bad = decoder.decode(_hil_sensor(good, **{field: value}), time.perf_counter_ns())
+    # THEN it is refused (counted apart from NaN) and the estimate stays as it was
+    assert bad.imu is None and decoder.implausible == 1 and decoder.non_finite == 0
+    before = ap.core.estimator.estimate()
+    ap._on_frames([bad])
+    assert ap.core.estimator.estimate() == before
+    # AND a reading at the edge of the range is a measurement
+    edge = decoder.decode(_hil_sensor(good, xgyro=39.9), time.perf_counter_ns())
+    assert edge.imu is not None

@@ -76,12 +76,14 @@ def test_com_dll_except_bit_0_lets_a_mission_fly_on_and_on_the_ground_it_only_wa
 # -- battery ----------------------------------------------------------------------------
 def test_battery_levels_warn_return_and_land_and_never_go_back():
     m = FailsafeMonitor()          # 0.15 / 0.07 / 0.05, COM_LOW_BAT_ACT 3
-    assert m.update(situation(battery=0.151)) == []
-    (low,) = m.update(situation(battery=0.15))
-    (crit,) = m.update(situation(battery=0.07))
+    assert run(m, 0.0, 2.0, battery=0.151) == []
+    # each level counts once the readings have stayed at or below it for 1 s
+    (t_low, low), = run(m, 2.004, 4.0, battery=0.15)
+    (t_crit, crit), = run(m, 4.004, 6.0, battery=0.07)
+    assert (t_low, t_crit) == (pytest.approx(3.004), pytest.approx(5.004))
     # a sagging voltage that recovers under a lighter load changes nothing
-    assert m.update(situation(battery=0.2)) == []
-    (emergency,) = m.update(situation(battery=0.05))
+    assert run(m, 6.004, 8.0, battery=0.2) == []
+    (_, emergency), = run(m, 8.004, 10.0, battery=0.05)
     assert [(t.condition, t.action) for t in (low, crit, emergency)] == [
         (Condition.BATTERY_LOW, Action.WARN), (Condition.BATTERY_CRITICAL, Action.RETURN),
         (Condition.BATTERY_EMERGENCY, Action.LAND)]
@@ -93,9 +95,19 @@ def test_battery_levels_warn_return_and_land_and_never_go_back():
     (0, Action.WARN, Action.WARN), (2, Action.LAND, Action.LAND)])
 def test_com_low_bat_act_chooses_the_actions(act, critical, emergency):
     m = FailsafeMonitor(FailsafeSettings(low_battery_action=act))
-    (c,) = m.update(situation(battery=0.06))
-    (e,) = m.update(situation(battery=0.01))
+    (_, c), = run(m, 0.0, 1.5, battery=0.06)
+    (_, e), = run(m, 1.504, 3.0, battery=0.01)
     assert (c.action, e.action) == (critical, emergency)
+
+
+def test_one_glitched_battery_reading_latches_nothing():
+    # GIVEN a pack at 99 % whose monitor once reads 0 % (a glitch the fuzz harness sent:
+    # it latched "Battery emergency" for the rest of the run)
+    m = FailsafeMonitor()
+    assert run(m, 0.0, 0.996, battery=0.99) == []
+    assert run(m, 1.0, 1.096, battery=0.0) == []          # one 10 Hz sample's frames
+    assert run(m, 1.1, 5.0, battery=0.99) == []
+    assert m.arming_refusal() is None and not m.active
 
 
 def test_a_battery_without_a_charge_reading_is_no_condition():
@@ -157,6 +169,27 @@ def test_roll_or_pitch_beyond_60_deg_for_0_3_s_terminates(axis):
     assert trigger.text == f"Attitude failure: {('roll', 'pitch')[axis]} 61 deg, terminating"
 
 
+def test_a_vehicle_on_its_side_is_seen_by_the_accelerometer_when_the_estimate_is_wrong():
+    # GIVEN an armed vehicle whose estimate says level (its gyros saturated in a tumble)
+    # while the accelerometer feels gravity along body +y: it lies on its side
+    m = FailsafeMonitor()
+    on_side = dict(specific_force_flu=(0.0, 9.81, 0.3))
+    seen = []
+    for k in range(100):
+        seen += m.update(dataclasses.replace(situation(k * DT), **on_side))
+    (trigger,) = seen
+    assert trigger.action is Action.TERMINATE
+    assert trigger.text == "Attitude failure: roll 88 deg (accel), terminating"
+    # AND in flight the specific force is the thrust, along body up, however tilted the
+    # vehicle is, and in free fall it is nothing: neither is a failure
+    m = FailsafeMonitor()
+    for k in range(200):
+        for f in ((0.0, 0.5, 12.0), (0.1, 0.0, 0.2)):
+            assert m.update(dataclasses.replace(
+                situation(k * DT, est=estimate(euler=(0.5, 0.0, 0.0))),
+                specific_force_flu=f)) == []
+
+
 def test_a_tilted_vehicle_on_the_ground_refuses_arming_without_a_trigger():
     m = FailsafeMonitor()
     on_side = estimate(euler=(math.radians(90.0), 0.0, 0.0))
@@ -197,28 +230,35 @@ def commander_in_flight(**failsafe):
 
 def test_a_failsafe_is_a_mode_change_the_pilot_can_override_until_it_gets_worse():
     c = commander_in_flight()
+
+    def fly(t0, battery, frames=251):          # 1 s: what a battery level needs
+        for k in range(frames):
+            t = t0 + k * DT
+            c.update(t, estimate(t), c.nav.advance(t), 1.0, battery_remaining=battery)
     # WHEN the battery goes critical: Return, said, and the heartbeat says CRITICAL
-    c.update(3.1, estimate(3.1), c.nav.advance(3.1), 1.0, battery_remaining=0.06)
+    fly(3.004, 0.06)
     assert c.mode is FlightMode.AUTO_RTL and c.failsafe_action is Action.RETURN
     assert (M.MAV_SEVERITY_CRITICAL, "Battery critical: 6%, returning") in c.status
     assert c.system_status == M.MAV_STATE_CRITICAL
     # THEN the pilot may pick Hold instead, and the same condition does not fire again
-    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [1, 4, 3, NAN, NAN, NAN, NAN], 3.2) == \
+    assert c.handle_command(M.MAV_CMD_DO_SET_MODE, [1, 4, 3, NAN, NAN, NAN, NAN], 4.1) == \
         M.MAV_RESULT_ACCEPTED
     assert c.mode is FlightMode.AUTO_LOITER and c.failsafe_action is None
-    c.update(3.3, estimate(3.3), c.nav.advance(3.3), 1.0, battery_remaining=0.06)
+    fly(4.2, 0.06, frames=10)
     assert c.mode is FlightMode.AUTO_LOITER
     # AND when it gets worse (emergency) it lands
-    c.update(3.4, estimate(3.4), c.nav.advance(3.4), 1.0, battery_remaining=0.04)
+    fly(4.3, 0.04)
     assert c.mode is FlightMode.AUTO_LAND
 
 
 def test_a_weaker_failsafe_never_replaces_a_stronger_one_in_force():
     c = commander_in_flight()
-    c.update(3.1, estimate(3.1), c.nav.advance(3.1), 1.0, battery_remaining=0.04)
+    for k in range(251):
+        t = 3.004 + k * DT
+        c.update(t, estimate(t), c.nav.advance(t), 1.0, battery_remaining=0.04)
     assert c.mode is FlightMode.AUTO_LAND
     # the datalink goes while landing: Return would fly away from the landing spot
-    c.update(3.2, estimate(3.2), c.nav.advance(3.2), 1.0, wall_s=20.0, gcs_heard_wall_s=0.0)
+    c.update(4.1, estimate(4.1), c.nav.advance(4.1), 1.0, wall_s=20.0, gcs_heard_wall_s=0.0)
     assert c.mode is FlightMode.AUTO_LAND
     assert (M.MAV_SEVERITY_CRITICAL, "Datalink lost: return") in c.status
 
@@ -262,7 +302,9 @@ def test_without_position_it_lands_level_and_refuses_the_modes_that_need_one():
 def test_arming_names_the_condition_that_refuses_it():
     c = Commander(Navigator(NavigatorSettings()), make_executor=lambda *a: None)
     c.set_origin((47.397742, 8.545594, 488.0))
-    c.update(0.0, estimate(0.0, position=(0.0, 0.0, 0.0)), None, battery_remaining=0.06)
+    for k in range(251):
+        c.update(k * DT, estimate(k * DT, position=(0.0, 0.0, 0.0)), None,
+                 battery_remaining=0.06)
     assert not c.armable
     assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [NAN] * 6, 0.0) == \
         M.MAV_RESULT_TEMPORARILY_REJECTED

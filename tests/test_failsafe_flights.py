@@ -183,8 +183,9 @@ def test_a_critical_battery_returns_home_and_lands_there(tmp_path):
         where, rotors, _, _ = final_rest(stack)
     print(f"battery: 7 % -> Return {took_s:.3f} s after the drop (simulated); landed "
           f"{math.hypot(where[0], where[1]):.2f} m from home")
-    # the pack reports at 10 Hz: the action comes with the first report after the drop
-    assert 0.0 <= took_s <= 0.1
+    # a level counts after 1 s of readings at or below it (BATTERY_CONFIRM_S); the pack
+    # reports at 10 Hz, so the first report after the drop starts that second
+    assert 1.0 - 1e-9 <= took_s <= 1.0 + 0.1
     assert math.hypot(where[0], where[1]) < 1.0 and where[2] == 0.0
 
 

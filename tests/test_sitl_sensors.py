@@ -53,6 +53,19 @@ def test_perfect_accel_is_the_specific_force_in_frd():
     assert all(type(v) is float for v in reading)
 
 
+@pytest.mark.parametrize("profile", [PERFECT, RTK])
+def test_imu_saturates_at_its_full_scale_range(profile):
+    # GIVEN a vehicle spinning at 50 rad/s about x (a stopped rotor's tumble) and an
+    # accelerometer pushed to 30 g (beyond the +-2000 deg/s and +-16 g of a MEMS part)
+    imu = Imu(profile.profile.imu, _rng())
+    reading = imu.sample((0.0, 30 * 9.80665, 0.0), (50.0, -50.0, 1.0))
+    # THEN those axes read the range, sign kept (FLU -> FRD flips y and z), the rest is
+    # the measurement
+    g, a = math.radians(2000.0), 16 * 9.80665
+    assert reading[1] == -a and reading[3] == g and reading[4] == g
+    assert abs(reading[5] + 1.0) < 0.1 and abs(reading[0]) < 1.0
+
+
 def test_imu_at_rest_on_the_ground_reads_minus_g_down():
     # GIVEN the vehicle resting on the ground, rotors stopped
     vehicle = load_vehicle()

@@ -69,15 +69,41 @@ def _battery(m) -> tuple[float, float, float, float, float]:
             m.energy_consumed * 100.0 if m.energy_consumed != -1 else nan)
 
 
-def _finite(m, bits: int) -> bool:
-    """Every HIL_SENSOR field the estimator will read (the IMU always, mag and baro when
-    `bits` say they are new) is a finite number."""
-    values = [m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro]
+# What a real sensor can read at all (its full-scale range, with a margin): a finite
+# value beyond it is no measurement, and one such sample taken drives the estimator's
+# state past float32 (the fuzz harness's 3.4e38 gyro; 1000 rad/s left it at 114 deg roll).
+ACCEL_LIMIT_M_S2 = 20 * 9.80665     # MEMS accelerometers: +-16 g (the impact spike: 16 g)
+GYRO_LIMIT_RAD_S = 40.0             # MEMS gyroscopes: +-2000 deg/s = 34.9 rad/s
+MAG_LIMIT_GAUSS = 4.0               # the Earth's field 0.25-0.65 gauss; MEMS +-4..16
+PRESSURE_RANGE_HPA = (10.0, 1200.0) # the barometer's (HIL_SENSOR abs_pressure, hPa)
+ALTITUDE_RANGE_M = (-1000.0, 30000.0)  # its pressure altitude
+
+
+def _sensor_check(m, bits: int) -> int:
+    """0 when every HIL_SENSOR field the estimator will read (the IMU always, mag and
+    baro when `bits` say they are new) is a finite number a sensor can read; 1 when one
+    is not finite, 2 when one is finite but beyond its sensor's range."""
+    a, g = ACCEL_LIMIT_M_S2, GYRO_LIMIT_RAD_S
+    imu = (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
+    if not all(map(math.isfinite, imu)):
+        return 1
+    if not (-a <= m.xacc <= a and -a <= m.yacc <= a and -a <= m.zacc <= a
+            and -g <= m.xgyro <= g and -g <= m.ygyro <= g and -g <= m.zgyro <= g):
+        return 2
     if bits & _MAG_BITS:
-        values += (m.xmag, m.ymag, m.zmag)
+        mag = (m.xmag, m.ymag, m.zmag)
+        if not all(map(math.isfinite, mag)):
+            return 1
+        if max(map(abs, mag)) > MAG_LIMIT_GAUSS:
+            return 2
     if bits & _BARO_BITS:
-        values += (m.pressure_alt, m.abs_pressure)
-    return all(math.isfinite(v) for v in values)
+        if not (math.isfinite(m.pressure_alt) and math.isfinite(m.abs_pressure)):
+            return 1
+        lo, hi = PRESSURE_RANGE_HPA
+        low, high = ALTITUDE_RANGE_M
+        if not (lo <= m.abs_pressure <= hi and low <= m.pressure_alt <= high):
+            return 2
+    return 0
 
 
 class SimLink:
@@ -151,6 +177,8 @@ class SimDecoder:
     def __init__(self):
         self.wire = Decoder(accept=(HIL_SENSOR, HIL_GPS, BATTERY_STATUS))
         self.non_finite = 0     # sensor frames refused for a NaN or infinite value
+        self.implausible = 0    # sensor frames or fixes refused for a value beyond its
+                                # sensor's range (a latitude beyond 90 deg, 1e38 m/s^2)
         self._pending_gps: GpsFix | None = None
         self._pending_battery: tuple | None = None
 
@@ -166,7 +194,10 @@ class SimDecoder:
             if mid == HIL_SENSOR:
                 frame = self._frame(m, received_ns)
             elif mid == HIL_GPS:
-                self._pending_gps = _gps(m, m.time_usec * 1e-6)
+                if abs(m.lat) <= 900_000_000 and abs(m.lon) <= 1_800_000_000:
+                    self._pending_gps = _gps(m, m.time_usec * 1e-6)
+                else:
+                    self.implausible += 1
             elif mid == BATTERY_STATUS:
                 self._pending_battery = _battery(m)
         return frame
@@ -180,9 +211,14 @@ class SimDecoder:
         if battery is not None:
             self._pending_battery = None
             battery = BatterySample(t, *battery)
-        if not _finite(m, bits):
-            # A NaN never reaches the estimator: the whole frame's samples are refused
-            self.non_finite += 1
+        check = _sensor_check(m, bits)
+        if check:
+            # A NaN, or a reading no sensor makes, never reaches the estimator: the whole
+            # frame's samples are refused
+            if check == 1:
+                self.non_finite += 1
+            else:
+                self.implausible += 1
             return SensorFrame(m.time_usec, received_ns, None, None, None, None, None)
         return SensorFrame(
             m.time_usec, received_ns, _imu(m, t),

@@ -1,0 +1,117 @@
+"""A lossy and a late simulator link (issue 11, "A lossy link"), through the processes.
+
+Lockstep with ``--link-loss 0.05``: 5 % of the datagrams each way are dropped and the
+lockstep resend (20 ms, wall) carries every frame, so the flight is the loss-free one:
+the same truth file, byte for byte (the ground station's commands land on a held frame,
+``--hold-disarmed-after``, so the timing is the simulator's). Real time with
+``--link-delay-ms 5:2`` (3..7 ms late each way) the mission flies and lands, level. With
+the issue's 20:10 (10..30 ms each way) it does not: the paper's LQR, designed without a
+delay, with the 20 ms motors, loses the vehicle 1 s after takeoff (10:5 too; measured
+once each). There the failure detector must end it: motors off, not a flyaway under
+power.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from stack import Item, Stack, read_truth, wait_until, mavlink as M
+
+REL = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+LAT, LON = 47.397742, 8.545594
+NORTH_10_M = 10.0 / 111_194.9
+MISSION = [
+    Item(M.MAV_CMD_NAV_TAKEOFF, REL, LAT, LON, 3.0),
+    Item(M.MAV_CMD_NAV_WAYPOINT, REL, LAT + NORTH_10_M, LON, 3.0),
+    Item(M.MAV_CMD_NAV_LAND, REL, LAT + NORTH_10_M, LON, 0.0),
+]
+ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def fly(stack: Stack, timeout_s: float, held: bool = False) -> None:
+    """Upload the mission, pick Mission mode, arm (the mission starts with the arming),
+    and wait until it has landed and disarmed. held: first wait until the simulator holds
+    its clock (--hold-disarmed-after), so that everything lands on the held frame."""
+    gcs = stack.gcs
+    stack.wait_healthy(60.0)
+    if held:
+        wait_until(lambda: "clock held at" in stack.log("sitl"), 60.0, "the clock held",
+                   poll=lambda: gcs.recv(0.05))
+    assert gcs.upload(MISSION) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(M.MAV_CMD_DO_SET_MODE, [M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4]) \
+        == [M.MAV_RESULT_ACCEPTED]
+    stack.arm(60.0)
+    gcs.wait("HEARTBEAT", 10.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR and m.base_mode & ARMED)
+    gcs.wait("HEARTBEAT", timeout_s,
+             lambda m: m.type == M.MAV_TYPE_QUADROTOR and not m.base_mode & ARMED)
+    stack.stop()
+
+
+def tilt_deg(row: dict) -> float:
+    """The angle between body up and world up [deg]."""
+    qx, qy = row["qx"], row["qy"]
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+
+
+def test_a_lossy_lockstep_link_flies_the_loss_free_flight_byte_for_byte(tmp_path):
+    truths = {}
+    for loss in ("0", "0.05"):
+        hold = ["--hold-disarmed-after", "8"]
+        extra = [] if loss == "0" else ["--link-loss", loss]
+        with Stack(tmp_path / f"loss{loss}", sim_args=hold + extra) as stack:
+            fly(stack, 120.0, held=True)
+            truths[loss] = stack.truth_path.read_bytes()
+            log = stack.log("sitl")
+    # THEN 5 % of the datagrams were dropped each way (a 99.9 % binomial band for the
+    # counts), every frame was resent until answered, and the truth is the same bytes
+    found = re.search(r"dropped (\d+) of (\d+) datagrams sent, (\d+) of (\d+) received", log)
+    assert found, log[-2000:]
+    for dropped, total in ((int(found.group(1)), int(found.group(2))),
+                           (int(found.group(3)), int(found.group(4)))):
+        sd = math.sqrt(total * 0.05 * 0.95)
+        assert abs(dropped - 0.05 * total) < 3.3 * sd, (dropped, total)
+    assert truths["0"] == truths["0.05"]
+    rows = truths["0"].decode().count("\n") - 1
+    print(f"lossy lockstep: {found.group(0)}; {rows} truth rows, identical")
+
+
+@pytest.mark.parametrize("delay", ["5:2"])
+def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay):
+    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", delay]) as stack:
+        fly(stack, 120.0)
+        header, rows = read_truth(stack.truth_path)
+    table = [dict(zip(header, r)) for r in rows]
+    worst = max(tilt_deg(r) for r in table)
+    last = table[-1]
+    off = math.hypot(last["east_m"], last["north_m"] - 10.0)
+    print(f"late link ({delay} ms each way, real time): largest tilt {worst:.1f} deg, "
+          f"landed {off:.2f} m from the land point")
+    # Level flight leans ~5 deg at this speed; lost control is tens of degrees
+    assert worst < 20.0
+    assert off < 1.0 and last["up_m"] == 0.0
+
+
+def test_a_link_too_late_for_the_loop_ends_in_a_termination_not_a_flyaway(tmp_path):
+    # GIVEN a real-time link 20 +- 10 ms late each way (40 ms and more round trip)
+    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", "20:10"]) as stack:
+        gcs = stack.gcs
+        stack.wait_healthy(60.0)
+        assert gcs.upload(MISSION) == M.MAV_MISSION_ACCEPTED
+        assert gcs.command(M.MAV_CMD_DO_SET_MODE,
+                           [M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4]) == [M.MAV_RESULT_ACCEPTED]
+        stack.arm(60.0)
+        # THEN once the loop has lost the vehicle, the flight is terminated: rotors off
+        gcs.wait("HEARTBEAT", 60.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR
+                 and m.system_status == M.MAV_STATE_FLIGHT_TERMINATION)
+        gcs.collect(2.0)        # it falls
+        stack.stop()
+        header, rows = read_truth(stack.truth_path)
+        log = stack.log("autopilot")
+    last = dict(zip(header, rows[-1]))
+    assert "Attitude failure" in log or "Estimator failed" in log, log[-2000:]
+    assert last["up_m"] == 0.0 and max(last[f"omega{i}_rad_s"] for i in range(1, 5)) < 1.0
+    top = max(r[header.index("up_m")] for r in rows)
+    print(f"late link (20:10 ms): terminated; it had climbed to {top:.2f} m, came down "
+          f"{math.hypot(last['east_m'], last['north_m']):.1f} m from home")
