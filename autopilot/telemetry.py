@@ -7,6 +7,16 @@ Conversions go through ``autopilot.vehicle.frames``; geodetic positions through
 ``autopilot.vehicle.geodetic``
 about the estimator's origin. `StreamSchedule` says which streams are due; its rates can
 be changed per stream (SET_MESSAGE_INTERVAL), `STREAM_IDS` maps message ids to streams.
+
+Every builder packs whatever the estimate, fix or battery sample holds (NaN, +-inf,
+values far beyond any field's range: a diverged estimate must not stop the telemetry
+and the frame path with it). Integer fields are rounded and clamped into their type's
+range; NaN (and a timestamp that is not finite) becomes the spec's "unknown" value
+where the spec has one, else the type's maximum (MAVLink's own convention where it
+names one for such a field: INT32_MAX for an unknown lat/lon/alt, INT16_MAX, UINT16_MAX
+for others), which is outside every such field's valid range. Float fields carry NaN and
+inf as they are, and a finite value beyond float32's range as the float32 it rounds to
+(`_f32`: +-inf, what a C autopilot's cast gives; Python's struct raises OverflowError).
 """
 from __future__ import annotations
 
@@ -67,6 +77,10 @@ BATTERY_TIMEOUT_S = 1.0
 BATTERY_THRESHOLDS = (0.15, 0.07, 0.05)
 
 _UINT16_MAX, _INT16_MAX, _INT32_MAX = 65535, 32767, 2**31 - 1
+_INT16_MIN, _INT32_MIN, _UINT64_MAX = -2**15, -2**31, 2**64 - 1
+#: The smallest magnitude that float32 rounds to infinity (FLT_MAX plus half an ulp,
+#: round-to-nearest-even: FLT_MAX's mantissa is odd, so the tie goes up).
+_F32_ROUNDS_TO_INF = 2.0**128 - 2.0**103
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -141,19 +155,77 @@ def _us(t_s: float) -> int:
 
 
 def _ms(t_s: float) -> int:
-    return int(round(t_s * 1000.0)) & 0xFFFFFFFF
+    """time_boot_ms [ms, uint32]: wraps as MAVLink's does (after 49.7 days); 0 when the
+    time is not finite (no spec value for unknown)."""
+    return int(round(t_s * 1000.0)) & 0xFFFFFFFF if math.isfinite(t_s) else 0
+
+
+def _time_usec(t_s: float) -> int:
+    """A time_usec field [us, uint64]: clamped, 0 when not finite (no spec value)."""
+    return _int_or(t_s * 1e6, 0, _UINT64_MAX, 0) if math.isfinite(t_s) else 0
+
+
+def _f32(v: float) -> float:
+    """`v` as a float32 field holds it: NaN and inf as they are, a finite magnitude
+    beyond float32's range the +-inf it rounds to (struct 'f' raises OverflowError
+    instead; clamping to +-FLT_MAX would send a finite figure the vehicle never had,
+    one a receiver's isfinite check would let through)."""
+    v = float(v)
+    return math.copysign(math.inf, v) if abs(v) >= _F32_ROUNDS_TO_INF else v
+
+
+def _packable(msg):
+    """`msg` with every float field (arrays too) as float32 holds it (`_f32`)."""
+    for name, kind in zip(msg.fieldnames, msg.fieldtypes):
+        if kind == "float":
+            value = getattr(msg, name)
+            setattr(msg, name, [_f32(v) for v in value] if isinstance(value, list)
+                    else _f32(value))
+    return msg
+
+
+def _euler_ned(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """`euler_enu_flu_to_ned_frd`, with the yaw of a non-finite angle NaN (an infinite
+    angle has no direction; the wrap would raise)."""
+    if math.isfinite(yaw):
+        return euler_enu_flu_to_ned_frd(roll, pitch, yaw)
+    return roll, -pitch, math.nan
+
+
+def _cdeg(yaw_ned_rad: float) -> int:
+    """A heading [cdeg, 0..35999] of a NED yaw; UINT16_MAX (the spec's unknown) for a
+    yaw that is not finite."""
+    if not math.isfinite(yaw_ned_rad):
+        return _UINT16_MAX
+    return round(math.degrees(yaw_ned_rad) % 360.0 * 100.0) % 36000
+
+
+def _deg_e7(deg: float) -> int:
+    """lat/lon [degE7, int32]; INT32_MAX for NaN (no spec value here; MAVLink's unknown
+    lat/lon where it names one, and beyond any latitude or longitude)."""
+    return _int_or(deg * 1e7, _INT32_MIN, _INT32_MAX, _INT32_MAX)
+
+
+def _mm(m: float) -> int:
+    """An altitude [mm, int32]; INT32_MAX for NaN (as `_deg_e7`)."""
+    return _int_or(m * 1000.0, _INT32_MIN, _INT32_MAX, _INT32_MAX)
+
+
+def _cm_s(v: float) -> int:
+    """A speed [cm/s, int16]; INT16_MAX for NaN (no spec value; the type's maximum)."""
+    return _int_or(v * 100.0, _INT16_MIN, _INT16_MAX, _INT16_MAX)
 
 
 def attitude(mav, est: StateEstimate):
-    roll, pitch, yaw = euler_enu_flu_to_ned_frd(*est.euler_rad)
+    roll, pitch, yaw = _euler_ned(*est.euler_rad)
     p, q, r = flu_to_frd(est.rates_rad_s)
-    return mav.attitude_encode(_ms(est.time_s), roll, pitch, yaw, p, q, r)
+    return _packable(mav.attitude_encode(_ms(est.time_s), roll, pitch, yaw, p, q, r))
 
 
 def local_position(mav, est: StateEstimate):
     x, y, z = enu_to_ned(est.position_m)
     vx, vy, vz = enu_to_ned(est.velocity_m_s)
-    return mav.local_position_ned_encode(_ms(est.time_s), x, y, z, vx, vy, vz)
+    return _packable(mav.local_position_ned_encode(_ms(est.time_s), x, y, z, vx, vy, vz))
 
 
 def position_target(mav, t_s: float, ref: FlatOutput):
@@ -161,10 +233,10 @@ def position_target(mav, t_s: float, ref: FlatOutput):
     x, y, z = enu_to_ned(ref.position_m.tolist())
     vx, vy, vz = enu_to_ned(ref.velocity_m_s.tolist())
     ax, ay, az = enu_to_ned(ref.acceleration_m_s2.tolist())
-    yaw = euler_enu_flu_to_ned_frd(0.0, 0.0, ref.yaw_rad)[2]
-    return mav.position_target_local_ned_encode(
+    yaw = _euler_ned(0.0, 0.0, ref.yaw_rad)[2]
+    return _packable(mav.position_target_local_ned_encode(
         _ms(t_s), mavlink.MAV_FRAME_LOCAL_NED, 0, x, y, z, vx, vy, vz, ax, ay, az,
-        yaw, -ref.yaw_rate_rad_s)
+        yaw, -ref.yaw_rate_rad_s))
 
 
 def _geodetic(origin, enu):
@@ -175,25 +247,23 @@ def _geodetic(origin, enu):
 def global_position(mav, est: StateEstimate, origin, home_up_m: float):
     lat, lon, alt = _geodetic(origin, est.position_m)
     vn, ve, vd = enu_to_ned(est.velocity_m_s)
-    heading = math.degrees(euler_enu_flu_to_ned_frd(*est.euler_rad)[2]) % 360.0
     return mav.global_position_int_encode(
-        _ms(est.time_s), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-        round((est.position_m[2] - home_up_m) * 1000), round(vn * 100), round(ve * 100),
-        round(vd * 100), round(heading * 100) % 36000)
+        _ms(est.time_s), _deg_e7(lat), _deg_e7(lon), _mm(alt),
+        _mm(est.position_m[2] - home_up_m), _cm_s(vn), _cm_s(ve), _cm_s(vd),
+        _cdeg(_euler_ned(*est.euler_rad)[2]))
 
 
 def gps_global_origin(mav, origin, t_s: float):
     lat, lon, alt = origin
-    return mav.gps_global_origin_encode(round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                                        int(t_s * 1e6))
+    return mav.gps_global_origin_encode(_deg_e7(lat), _deg_e7(lon), _mm(alt), _time_usec(t_s))
 
 
 def home_position(mav, origin, home_enu_m, t_s: float):
     lat, lon, alt = _geodetic(origin, home_enu_m)
     x, y, z = enu_to_ned(tuple(float(v) for v in home_enu_m))
-    return mav.home_position_encode(round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                                    x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-                                    int(t_s * 1e6))
+    return _packable(mav.home_position_encode(
+        _deg_e7(lat), _deg_e7(lon), _mm(alt), x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+        _time_usec(t_s)))
 
 
 _SENSOR_BITS = (("gyro", mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO),
@@ -292,11 +362,11 @@ def gps_raw_int(mav, fix: GpsFix):
     """
     ve, vn, _ = fix.velocity_enu_m_s
     speed = math.hypot(ve, vn)
-    cog = (_UINT16_MAX if speed < 0.005
-           else round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000)
+    # no course below 5 mm/s, nor with a component that is not finite (NaN or inf speed)
+    cog = _cdeg(math.atan2(ve, vn)) if 0.005 <= speed < math.inf else _UINT16_MAX
     return mav.gps_raw_int_encode(
-        max(0, round(fix.time_s * 1e6)), fix.fix_type, round(fix.lat_deg * 1e7),
-        round(fix.lon_deg * 1e7), round(fix.alt_m * 1000.0), _UINT16_MAX, _UINT16_MAX,
+        _time_usec(fix.time_s), _int_or(fix.fix_type, 0, 255, mavlink.GPS_FIX_TYPE_NO_GPS),
+        _deg_e7(fix.lat_deg), _deg_e7(fix.lon_deg), _mm(fix.alt_m), _UINT16_MAX, _UINT16_MAX,
         _int_or(speed * 100.0, 0, _UINT16_MAX - 1, _UINT16_MAX), cog,
         _int_or(fix.satellites, 0, 254, 255), 0,
         _int_or(fix.eph_m * 1000.0, 0, 2**32 - 1, 0), _int_or(fix.epv_m * 1000.0, 0, 2**32 - 1, 0),
@@ -308,7 +378,8 @@ def attitude_quaternion(mav, est: StateEstimate):
     repr_offset_q zeros (not supported)."""
     w, x, y, z = quat_enu_flu_to_ned_frd(est.quaternion)
     p, q, r = flu_to_frd(est.rates_rad_s)
-    return mav.attitude_quaternion_encode(_ms(est.time_s), w, x, y, z, p, q, r, [0.0] * 4)
+    return _packable(mav.attitude_quaternion_encode(_ms(est.time_s), w, x, y, z, p, q, r,
+                                                    [0.0] * 4))
 
 
 def vfr_hud(mav, est: StateEstimate, origin, throttle_frac: float):
@@ -318,10 +389,12 @@ def vfr_hud(mav, est: StateEstimate, origin, throttle_frac: float):
     [m AMSL]: send once the origin is set), climb [m/s, up positive]."""
     ve, vn, vu = est.velocity_m_s
     speed = math.hypot(ve, vn)
-    heading = round(math.degrees(euler_enu_flu_to_ned_frd(*est.euler_rad)[2])) % 360
+    yaw = _euler_ned(*est.euler_rad)[2]
+    # int16 with no unknown in the spec: INT16_MAX, outside 0..359, for no heading
+    heading = round(math.degrees(yaw)) % 360 if math.isfinite(yaw) else _INT16_MAX
     throttle = _int_or(throttle_frac * 100.0, 0, 100, 0)
     alt = _geodetic(origin, est.position_m)[2]
-    return mav.vfr_hud_encode(speed, speed, heading, throttle, alt, vu)
+    return _packable(mav.vfr_hud_encode(speed, speed, heading, throttle, alt, vu))
 
 
 def charge_state(sample: BatterySample) -> int:
@@ -399,7 +472,7 @@ def message_interval(mav, msg_id: int, interval_s: float | None):
     if interval_s is None:
         us = -1
     else:
-        us = 0 if interval_s <= 0 else max(1, min(_INT32_MAX, round(interval_s * 1e6)))
+        us = 0 if interval_s <= 0 else _int_or(interval_s * 1e6, 1, _INT32_MAX, -1)
     return mav.message_interval_encode(msg_id, us)
 
 

@@ -61,3 +61,80 @@ def test_telemetry_is_packed_into_whole_packets_below_the_mtu_and_junk_is_counte
     finally:
         links.close()
         gcs.close()
+
+
+def _interval_request(msg_id: int) -> bytes:
+    """A GCS's COMMAND_LONG GET_MESSAGE_INTERVAL to system 7, packed (45 bytes in v2)."""
+    gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    return M.MAVLink_command_long_message(
+        7, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0, 0).pack(gcs)
+
+
+def _poll_until(links, want: int, timeout_s: float = 2.0) -> list:
+    """What `links` yield until `want` messages came or `timeout_s` (wall clock; the
+    datagrams are in the socket before the first poll, the window is only a bound)."""
+    got, deadline = [], time.monotonic() + timeout_s
+    while len(got) < want and time.monotonic() < deadline:
+        got += [m for _, m in links.poll()]
+        time.sleep(0.005)
+    return got
+
+
+def test_a_datagram_ending_in_a_partial_frame_does_not_eat_the_next_datagram():
+    # GIVEN a link that a ground station has heard from
+    gcs = _listener()
+    links = GcsLinks([f"udpout:127.0.0.1:{gcs.getsockname()[1]}"], system_id=7)
+    try:
+        links.send(links.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                              0, 0, 0))
+        links.flush()
+        _, peer = gcs.recvfrom(65536)
+        first, second = _interval_request(30), _interval_request(31)
+        good = _interval_request(32)
+        # WHEN one datagram holds two whole requests and the first 20 bytes of another,
+        # and the next datagram a well-formed request, both queued before one poll drains
+        # the socket (the 25 bytes the partial frame lacks would come from the next one)
+        gcs.sendto(first + second + first[:20], peer)
+        gcs.sendto(good, peer)
+        got = _poll_until(links, 3)
+        # THEN all three requests come out whole, in order
+        assert [(m.get_type(), m.param1) for m in got] == [
+            ("COMMAND_LONG", 30.0), ("COMMAND_LONG", 31.0), ("COMMAND_LONG", 32.0)]
+        # AND the partial frame is counted once, as malformed, and nothing else is
+        assert (links.malformed, links.unsigned_refused, links.bad_signatures,
+                links.replayed) == (1, 0, 0, 0)
+        assert links.links[0].mav.buf_len() == 0
+    finally:
+        links.close()
+        gcs.close()
+
+
+def test_a_stream_link_keeps_a_frame_split_across_reads():
+    # GIVEN a TCP link (a byte stream: a frame may arrive in pieces)
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(2.0)
+    links = GcsLinks([f"tcp:127.0.0.1:{server.getsockname()[1]}"], system_id=7)
+    conn = None
+    try:
+        conn, _ = server.accept()
+        packet = _interval_request(33)
+        # WHEN the first 20 bytes of a request come and are read into the parser, and
+        # then the rest
+        conn.sendall(packet[:20])
+        parser, early, deadline = links.links[0].mav, [], time.monotonic() + 2.0
+        while parser.buf_len() < 20 and time.monotonic() < deadline:
+            early += [m for _, m in links.poll()]
+            time.sleep(0.005)
+        assert parser.buf_len() == 20 and early == []
+        conn.sendall(packet[20:])
+        got = _poll_until(links, 1)
+        # THEN the request comes out whole, and nothing is counted malformed
+        assert [(m.get_type(), m.param1) for m in got] == [("COMMAND_LONG", 33.0)]
+        assert links.malformed == 0
+    finally:
+        links.close()
+        if conn is not None:
+            conn.close()
+        server.close()

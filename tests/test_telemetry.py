@@ -1,23 +1,30 @@
 # test_telemetry.py - the ground-station messages: fields, units and signs through pymavlink
 """autopilot/telemetry.py: every builder is packed and decoded by pymavlink (so field
 types and ranges are checked), then its fields are compared with hand-made values;
-SYS_STATUS health from both estimators; StreamSchedule intervals."""
+SYS_STATUS health from both estimators; StreamSchedule intervals; every stream packs
+whatever a diverged estimate holds (NaN, inf, beyond float32), with the spec's values."""
 from __future__ import annotations
 
 import math
 import tomllib
 
+import numpy as np
 import pymap3d
 import pytest
 
 import still_samples
 from autopilot import telemetry as T
 from autopilot.config import CONFIG_DIR
+from autopilot.control.trajectory import FlatOutput
+from autopilot.cycle_stats import CycleHistogram, CycleLoad
 from autopilot.estimation.complementary import ComplementaryEstimator, load_complementary_config
 from autopilot.estimation.ekf import Ekf, load_ekf_config
 from autopilot.links.mavlink import encoder, mavlink as M
 from autopilot.messages import (BaroSample, BatterySample, GpsFix, ImuSample, MagSample,
-                                SensorHealth, StateEstimate)
+                                SensorHealth, Snapshot, StateEstimate)
+from autopilot.mission.protocol import MissionServer
+from autopilot.modes import FlightMode
+from autopilot.telemetry_publisher import STREAMS, TelemetryPublisher
 from autopilot.vehicle.frames import euler_to_quat, quat_to_euler
 
 MAV, RX = encoder(1), encoder(255)
@@ -403,3 +410,137 @@ def test_sys_status_prearm_check_is_healthy_only_when_arming_would_pass():
         assert m.onboard_control_sensors_present & PREARM
         assert m.onboard_control_sensors_enabled & PREARM
         assert bool(m.onboard_control_sensors_health & PREARM) is armable
+
+
+# ---------------------------------------------------------------- absurd estimates
+
+F32_MAX = 3.4028234663852886e38
+EXTREMES = {"nan": math.nan, "+inf": math.inf, "-inf": -math.inf, "+1e39": 1e39,
+            "-1e39": -1e39, "zero": 0.0}
+_NAMES = tuple(EXTREMES)
+
+
+def _absurd_snapshot(pick):
+    """A Snapshot whose estimate, sensor health, GPS fix, battery sample, reference and
+    home take `pick(i)` for their i-th number (the rest as a flying vehicle has them:
+    armed, home set, an origin: so every stream has something to say)."""
+    numbers = (pick(i) for i in range(1000))
+
+    def v():
+        return next(numbers)
+
+    def vec(k):
+        return tuple(v() for _ in range(k))
+
+    def arr():
+        return np.array(vec(3))
+
+    est = StateEstimate(v(), vec(3), vec(3), vec(4), vec(3), vec(3), False)
+    ref = FlatOutput(arr(), arr(), arr(), arr(), v(), v())
+    return Snapshot(2.0, est, ref, True, False, FlightMode.AUTO_MISSION,
+                    M.MAV_LANDED_STATE_IN_AIR, True, arr(), ORIGIN,
+                    SensorHealth(v(), True, True, True, True, True),
+                    GpsFix(v(), v(), v(), v(), vec(3), v(), v(), v(), v()),
+                    BatterySample(v(), v(), v(), v(), v(), v()),
+                    0.5, 0, (), M.MISSION_STATE_ACTIVE, 1, False, 0.0, M.MAV_STATE_ACTIVE,
+                    (True, True))
+
+
+def _publisher():
+    return TelemetryPublisher(MAV, 1, MissionServer(MAV, system_id=1), CycleLoad(4000.0),
+                              CycleHistogram())
+
+
+CASES = {**{name: (lambda i, x=x: x) for name, x in EXTREMES.items()},
+         # every number a different extreme, in turn (and shifted): NaN next to inf etc.
+         "mixed": lambda i: EXTREMES[_NAMES[i % 6]],
+         "mixed+1": lambda i: EXTREMES[_NAMES[(i + 1) % 6]]}
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("stream", sorted(STREAMS))
+def test_every_stream_packs_whatever_the_estimate_fix_and_battery_hold(stream, case):
+    # GIVEN a snapshot whose estimate (time too), fix, battery, reference and home are
+    # all NaN, or +-inf, or beyond float32 (+-1e39), or 0, or a mix of them
+    snap = _absurd_snapshot(CASES[case])
+    # WHEN the stream is built
+    msgs = _publisher().build(stream, snap)
+    # THEN it says something (armed, origin and home set: no stream waits for data)
+    assert msgs
+    for msg in msgs:
+        # AND each message packs (no struct.error, ValueError or OverflowError) and a
+        # ground station decodes it as that message
+        assert RX.decode(bytearray(msg.pack(MAV))).get_type() == msg.get_type()
+
+
+def _fields(stream, value):
+    msg, = _publisher().build(stream, _absurd_snapshot(lambda i: value))
+    return RX.decode(bytearray(msg.pack(MAV)))
+
+
+def test_nan_integers_become_the_specs_unknown_or_the_types_maximum():
+    # GIVEN an estimate and a fix of NaN
+    g = _fields("GLOBAL_POSITION_INT", math.nan)
+    # THEN GLOBAL_POSITION_INT: heading UINT16_MAX (the spec's unknown); lat, lon and
+    # altitudes INT32_MAX and speeds INT16_MAX (no unknown in the spec: the type's
+    # maximum, outside any real figure); time_boot_ms 0
+    assert g.hdg == 65535
+    assert (g.lat, g.lon, g.alt, g.relative_alt) == (2**31 - 1,) * 4
+    assert (g.vx, g.vy, g.vz) == (32767,) * 3 and g.time_boot_ms == 0
+    # AND GPS_RAW_INT: speed, course UINT16_MAX and satellites UINT8_MAX (the spec's
+    # unknowns), fix type NO_GPS, no timestamp, accuracy 0 (not given, as an extension
+    # field left out reads)
+    r = _fields("GPS_RAW_INT", math.nan)
+    assert (r.vel, r.cog, r.satellites_visible) == (65535, 65535, 255)
+    assert (r.fix_type, r.time_usec, r.h_acc, r.v_acc) == (M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0)
+    assert (r.lat, r.lon, r.alt) == (2**31 - 1,) * 3
+    # AND VFR_HUD: heading INT16_MAX (outside 0..359), the floats NaN
+    h = _fields("VFR_HUD", math.nan)
+    assert h.heading == 32767 and all(math.isnan(x) for x in (h.groundspeed, h.alt, h.climb))
+    # AND BATTERY_STATUS and SYS_STATUS: the spec's "not measured" values
+    b = _fields("BATTERY_STATUS", math.nan)
+    assert (b.current_battery, b.current_consumed, b.energy_consumed, b.battery_remaining) \
+        == (-1, -1, -1, -1) and b.voltages == [65535] * 10
+    s = _fields("SYS_STATUS", math.nan)
+    assert (s.voltage_battery, s.current_battery, s.battery_remaining) == (65535, -1, -1)
+
+
+def test_integers_beyond_their_type_are_clamped_with_their_sign():
+    # GIVEN everything at -1e39 (ENU: down and south-west; NED velocity vn, ve = -1e39,
+    # vd = +1e39)
+    g = _fields("GLOBAL_POSITION_INT", -1e39)
+    # THEN the speeds sit at int16's limits, each with its sign; the altitude at
+    # int32's top (1.7e39 m from the Earth's centre is far above it, whichever way),
+    # and the height above home 0 (home is at the same -1e39 m)
+    assert (g.vx, g.vy, g.vz) == (-32768, -32768, 32767)
+    assert (g.alt, g.relative_alt) == (2**31 - 1, 0)
+    # AND latitude and longitude (from the geodetic inverse) are within their ranges
+    assert abs(g.lat) <= 900_000_000 and abs(g.lon) <= 1_800_000_000
+    # AND a fix at +1e39 clamps into int32 and uint16, its course known (finite
+    # components: 45 deg), its time at uint64's end
+    r = _fields("GPS_RAW_INT", 1e39)
+    assert (r.lat, r.lon, r.alt) == (2**31 - 1,) * 3
+    assert (r.vel, r.cog, r.satellites_visible, r.fix_type) == (65534, 4500, 254, 255)
+    assert r.time_usec == 2**64 - 1
+    low = _fields("GPS_RAW_INT", -1e39)
+    assert (low.lat, low.lon, low.alt, low.time_usec, low.fix_type) == (-2**31,) * 3 + (0, 0)
+    b = _fields("BATTERY_STATUS", 1e39)
+    assert (b.current_battery, b.current_consumed, b.battery_remaining) == (32767, 2**31 - 1, 100)
+    assert b.voltages[:3] == [65534, 65534, 65535]
+
+
+def test_floats_beyond_float32_are_sent_as_the_infinity_they_round_to():
+    # GIVEN a position and velocity of +1e39 (beyond float32's 3.4e38: struct 'f'
+    # raises OverflowError for it)
+    lp = _fields("LOCAL_POSITION_NED", 1e39)
+    # THEN they go out as float32 rounds them, +-inf (NED: z = -up), not a made-up
+    # finite figure
+    assert (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz) == (math.inf, math.inf, -math.inf,
+                                                        math.inf, math.inf, -math.inf)
+    # AND an infinite yaw has no heading: NaN (the angle wrap would raise on it)
+    att = _fields("ATTITUDE", math.inf)
+    assert math.isnan(att.yaw) and (att.roll, att.pitch) == (math.inf, -math.inf)
+    # AND a value just inside float32's range is sent as it is (FLT_MAX itself)
+    est = estimate(position=(F32_MAX, -F32_MAX, 3.0e38))
+    m = rt(T.local_position(MAV, est))
+    assert (m.x, m.y, m.z) == (-F32_MAX, F32_MAX, pytest.approx(-3.0e38, rel=1e-7))

@@ -12,7 +12,8 @@ order they were packed (runs for every link and runs of replies to one link), so
 sequence numbers and signing timestamps rise in the order a ground station receives
 them: written out of order, a reply packed before a STATUSTEXT would come after it with
 the older timestamp, and a signing receiver refuses it as a replay. Undecodable input is
-dropped and counted.
+dropped and counted; on a UDP link each datagram is parsed alone (a frame never spans
+datagrams), so a truncated frame at the end of one cannot eat the next.
 
 MAVLink 2 signing (``enable_signing``; the key and the rules: ``links/signing.py``) is
 pymavlink's: the shared encoder signs every outgoing packet (one link id, 0, and one
@@ -142,23 +143,61 @@ class GcsLinks:
         if self.signing:
             self._sync_timestamps()   # for the packets packed from now on
 
+    def discard_queued(self) -> None:
+        """Drop what is queued and not yet written (``flush`` takes the queue before it
+        writes, so a write that raises loses only its own turn's packets)."""
+        self._outbox = []
+
     def poll(self):
         """Yield (link, message) for everything that has arrived, draining each link."""
         for link in self.links:
-            while True:
-                msg = link.recv_msg()
+            if _is_datagram_link(link):
+                yield from self._poll_datagrams(link)
+            else:
+                yield from self._poll_stream(link)
+
+    def _poll_stream(self, link):
+        """A byte stream (serial, TCP): a frame may span reads, so the parser keeps a
+        partial frame for the bytes still to come."""
+        while True:
+            msg = link.recv_msg()
+            if msg is None:
+                return
+            if msg.get_type() == "BAD_DATA":
+                self._count_bad(msg)
+                continue
+            yield link, msg
+
+    def _poll_datagrams(self, link):
+        """A datagram link (UDP): a MAVLink frame never spans datagrams, so each one is
+        parsed alone and what is left of it when it ends (junk, a truncated frame) is
+        dropped and counted once. pymavlink's ``mavudp.recv_msg`` reads the next
+        datagram before it parses what the last one left, so a partial frame there
+        would take the next datagram (the next command) as its tail. This is its
+        recv_msg otherwise: ``pre_message``, ``auto_mavlink_version``, the parser's
+        signing checks, and ``post_message`` for every message (BAD_DATA too)."""
+        while True:
+            # first what is left of the datagram being parsed (also when a consumer
+            # left this generator between two of its messages)
+            msg = link.mav.parse_char(b"")
+            if msg is None:
+                if link.mav.buf_len() > 0:
+                    _reset_parser(link.mav)
+                    self.malformed += 1
+                data = link.recv()
+                if not data:
+                    return
+                link.pre_message()
+                if link.first_byte:
+                    link.auto_mavlink_version(data)   # may replace link.mav
+                msg = link.mav.parse_char(data)
                 if msg is None:
-                    break
-                if msg.get_type() == "BAD_DATA":
-                    self._count_bad(msg)
-                    continue
-                yield link, msg
-            if _is_datagram_link(link) and link.mav.buf_len() > 0:
-                # A datagram ended inside a MAVLink frame: junk or a truncated packet.
-                # A frame never spans datagrams, so drop the rest rather than let the
-                # parser eat the next datagrams (the next commands) as its tail.
-                _reset_parser(link.mav)
-                self.malformed += 1
+                    continue        # a datagram shorter than one frame: counted above
+            link.post_message(msg)
+            if msg.get_type() == "BAD_DATA":
+                self._count_bad(msg)
+                continue
+            yield link, msg
 
     def _count_bad(self, msg) -> None:
         if msg.reason != "Invalid signature":     # pymavlink's MAVError for a refusal
@@ -227,7 +266,8 @@ def _chunks(packets: list[bytes]):
 
 
 def _is_datagram_link(link) -> bool:
-    return isinstance(link, mavutil.mavudp)
+    """UDP (udpin, udpout, udpbcast) and multicast: each ``recv()`` is one datagram."""
+    return isinstance(link, (mavutil.mavudp, mavutil.mavmcast))
 
 
 def _reset_parser(mav) -> None:
