@@ -98,6 +98,7 @@ class Autopilot:
         self._jump_usec: int | None = None   # a jump ahead not yet confirmed
         self._jump_seen = 0
         self.resyncs = 0             # times the simulator's resends set the clock back
+        self.link_errors = 0         # ground-station sends that raised
         self._stale_usec: int | None = None  # the stale frame seen last, and how often
         self._stale_seen = 0
         self.skipped_frames = 0          # new frames estimated but not controlled (backlog)
@@ -161,8 +162,11 @@ class Autopilot:
                 # draining every link each time would cost more than the controller.
                 next_poll = now + GCS_POLL_PERIOD_S
                 self.service.serve(now)
-            self._send_status_texts()
-            self.gcs.flush()
+            try:
+                self._send_status_texts()
+                self.gcs.flush()
+            except Exception:          # noqa: BLE001 - a link must not end the flight
+                self._link_failed()
             _collect_garbage()
             self._gcs_ns += time.perf_counter_ns() - end_ns
 
@@ -178,6 +182,7 @@ class Autopilot:
         for frame in frames:
             if frame.time_usec == self.last_frame_usec:
                 self.repeated_frames += 1
+                self._stale_usec = None
                 if newest is None:   # the simulator lost our answer: the same again
                     self._answer_again(frame)
                 continue
@@ -188,6 +193,7 @@ class Autopilot:
                 self.time_jumps += 1
                 continue
             self.last_frame_usec = frame.time_usec
+            self._stale_usec = None      # a resync needs the older frame's resends in a row
             if frame.imu is None:
                 # Refused samples (not finite): answered with the last command so that a
                 # lockstep simulator steps on; nothing is estimated or controlled on them,
@@ -207,7 +213,8 @@ class Autopilot:
     def _resync(self, time_usec: int) -> bool:
         """Whether an older frame than the last flown is the simulator's own after all:
         a lockstep simulator resends the frame it waits for, so the same older frame
-        JUMP_CONFIRM_FRAMES times in a row means the newer one we flew was not its (a
+        JUMP_CONFIRM_FRAMES times in a row (no other frame between) means the newer one
+        we flew was not its (a
         stray or corrupt datagram, a few ms ahead: within the jump limit). Answering it
         again unstalls the lockstep; the estimator takes the step back in time as a gap."""
         if time_usec != self._stale_usec:
@@ -219,6 +226,15 @@ class Autopilot:
         self.resyncs += 1
         self.last_frame_usec = time_usec - 1
         return True
+
+    def _link_failed(self) -> None:
+        """Sending to the ground stations raised (a bug, or a link that cannot take
+        what is queued): say it on stderr, count it, and fly on. What was queued is
+        lost, not sent again next time (it would raise again)."""
+        self.link_errors += 1
+        print("autopilot: error sending to the ground stations:", file=sys.stderr)
+        traceback.print_exc(file=sys.stderr)
+        self.gcs.discard_queued()
 
     def _jumps_ahead(self, time_usec: int) -> bool:
         """A frame more than MAX_FRAME_JUMP_US ahead of the last one flown is refused: one
@@ -316,7 +332,7 @@ class Autopilot:
               f"bad signatures {self.gcs.bad_signatures}, replayed {self.gcs.replayed}, "
               f"offboard setpoints "
               f"refused {self.service.refused_setpoints}, handler errors {self.service.handler_errors}, "
-              f"frame errors {self.frame_errors}; cycle p50 "
+              f"frame errors {self.frame_errors}, link errors {self.link_errors}; cycle p50 "
               f"{self.cycles.percentile(50):.0f} us, p99 {self.cycles.percentile(99):.0f} us",
               file=sys.stderr)
         self.sim.close()

@@ -652,6 +652,8 @@ class SimModel:
         self.non_finite = 0
         self.implausible = 0
         self.resyncs = 0
+        self.confirmed_jumps = 0
+        self._resynced = False
         self._stale_usec: int | None = None
         self._stale_seen = 0
         self._jump_usec: int | None = None
@@ -711,6 +713,7 @@ class SimModel:
         last = self.last_usec
         if time_usec == last:
             self.repeated += 1
+            self._stale_usec = None
             return
         if time_usec < last:
             # the same older frame JUMP_CONFIRM_FRAMES times in a row: a resync
@@ -722,6 +725,7 @@ class SimModel:
                 return
             self._stale_usec, self._stale_seen = None, 0
             self.resyncs += 1
+            self._resynced = True
             last = self.last_usec = time_usec - 1
         if time_usec - max(last, 0) > MAX_FRAME_JUMP_US:
             # refused unless JUMP_CONFIRM_FRAMES in a row continue each other
@@ -732,9 +736,14 @@ class SimModel:
             if self._jump_seen < JUMP_CONFIRM_FRAMES:
                 self.jumps += 1
                 return
-        self._jump_usec, self._jump_seen = None, 0
-        if time_usec - last > self.period_usec and last >= 0:
+            self.confirmed_jumps += 1      # taken by the rule, not ambiguous
+        elif time_usec - last > self.period_usec and last >= 0 and not self._resynced:
             self.ambiguous += 1
+        # after a resync to an old frame the true clock is ahead of it (by the rule):
+        # the next frame taken may step by more than a period
+        self._resynced = self._resynced and time_usec == last + 1
+        self._jump_usec, self._jump_seen = None, 0
+        self._stale_usec = None
         self.taken += 1
         self.last_usec = time_usec
 
