@@ -101,7 +101,9 @@ PEER_SILENCE_S = 1.5             # another autopilot may take over after ours is
 IDLE_EXIT_S = {"lockstep": 5.0, "realtime": 30.0}  # exit when the autopilot is this silent [s wall]
 SIM_COMPONENT = 51
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
-IMPACT_MAX_M_S2 = 16 * 9.80665   # a touchdown's spike on the accelerometer, at most [m/s^2]
+# A touchdown's spike on the accelerometer, at most [m/s^2]: with the ground's 1 g under
+# it the reading stays inside the simulated IMU's +-16 g (sensors.ACCEL_RANGE_M_S2)
+IMPACT_MAX_M_S2 = 15 * 9.80665
 # Message classes, compared by identity: cheaper than get_msgId(), and `msg.id` is not
 # the message id for every message (HIL_SENSOR and HIL_GPS have a field named `id`).
 HEARTBEAT = hilwire.Heartbeat             # the decoded messages' types (hilwire fields)

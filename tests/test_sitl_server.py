@@ -848,15 +848,16 @@ def test_the_accelerometer_feels_a_touchdown_within_its_range():
     # the touchdown it would say -sqrt(2 g h) = -3.1 m/s, still sinking)
     assert abs(vertical[10]) < 1e-6 and vertical[-1] == pytest.approx(g)
     assert abs(sum((f - g) * dt for f in vertical)) < g * dt
-    # AND the spike is spread so that it stays in a +-16 g accelerometer's range: the
-    # vehicle lands in the 1 ms step from t = 0.319 s (0.5 - g t^2 / 2 crosses 0 at
-    # 0.3194 s) at g x 0.319 = 3.1262 m/s; 16 g0 x 4 ms = 0.62763 m/s a frame takes
-    # frames 80..83 (the first after the landing frame 79) to g + 16 g0 = 166.706 m/s^2
-    # and the last 0.61570 m/s to frame 84: g + 153.92. (Unspread, one frame would read
-    # 3.1262 / 0.004 + g = 791.4 m/s^2: 81 g.)
+    # AND the spike is spread so that, with the ground's g under it, it stays in the
+    # simulated +-16 g accelerometer's range: the vehicle lands in the 1 ms step from
+    # t = 0.319 s (0.5 - g t^2 / 2 crosses 0 at 0.3194 s) at g x 0.319 = 3.1262 m/s;
+    # 15 g0 x 4 ms = 0.58840 m/s a frame takes frames 80..84 (the first after the landing
+    # frame 79) to g + 15 g0 = 156.90 m/s^2 and the last 0.18420 m/s to frame 85:
+    # g + 46.05. (Unspread, one frame would read 3.1262 / 0.004 + g = 791.4 m/s^2: 81 g.)
     g0, v_land = 9.80665, g * 0.319
-    spike = [g + 16 * g0] * 4 + [g + (v_land - 4 * 16 * g0 * dt) / dt]
-    assert vertical[79] == 0.0 and vertical[85] == pytest.approx(g)
-    assert vertical[80:85] == pytest.approx(spike, rel=1e-6)          # float32 on the wire
+    spike = [g + 15 * g0] * 5 + [g + (v_land - 5 * 15 * g0 * dt) / dt]
+    assert vertical[79] == 0.0 and vertical[86] == pytest.approx(g)
+    assert vertical[80:86] == pytest.approx(spike, rel=1e-6)          # float32 on the wire
+    assert max(vertical) <= 16 * g0
     # AND every truth message packed (its int16 fields are clamped)
     assert decoder.malformed == 0
