@@ -42,6 +42,7 @@ GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
 FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget in real time
 OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
+FAILING_FRAMES_LIMIT = 50       # frame-path errors in a row (0.2 s) that end the flight
 MAX_FRAME_JUMP_US = 1_000_000   # a sensor frame this far ahead of the last is suspect ...
 JUMP_CONFIRM_FRAMES = 3         # ... until this many in a row continue it
 #: Where a control cycle's wall time goes (``--stage-times``): waiting for the frame,
@@ -103,6 +104,7 @@ class Autopilot:
         self._stale_seen = 0
         self.skipped_frames = 0          # new frames estimated but not controlled (backlog)
         self.frame_errors = 0            # sensor frames whose handling raised
+        self._failing_frames = 0         # ... in a row (a frame flown resets it)
         self._behind_said = (0, 0)       # (late cycles, skipped frames) last said
         self._behind_said_wall = -math.inf
         self._announced_state = None
@@ -209,6 +211,7 @@ class Autopilot:
             newest = frame
         if newest is not None:
             self._control_frame(newest)
+            self._failing_frames = 0
 
     def _resync(self, time_usec: int) -> bool:
         """Whether an older frame than the last flown is the simulator's own after all:
@@ -258,10 +261,17 @@ class Autopilot:
         """A bug on the frame path: say it, count it, and answer the frame with the last
         command, so that the simulator steps on and the motors are not cut."""
         self.frame_errors += 1
+        self._failing_frames += 1
         print("autopilot: error on the frame path:", file=sys.stderr)
         traceback.print_exc(file=sys.stderr)
         self.core.status.append((mavlink.MAV_SEVERITY_CRITICAL,
                                  f"Internal error #{self.frame_errors} on a sensor frame"))
+        if self._failing_frames >= FAILING_FRAMES_LIMIT and self.core.commander.armed:
+            # Every answer since was the last command, open loop: nothing flies the
+            # vehicle any more. As with no attitude, the motors go off.
+            self.core.commander.terminate(self.core.time_s,
+                                          "Frame path failing: terminating")
+            self.core.command = (0.0, 0.0, 0.0, 0.0)
         self.last_frame_usec = max(self.last_frame_usec, frame.time_usec)
         self._answer_again(frame)
 

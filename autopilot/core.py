@@ -170,8 +170,11 @@ class FlightCore:
         elif cmd.descending:
             # Landing without position (a failsafe): the dead-reckoned position drifts
             # and is not fed back; the velocity, integrated from the IMU, stays good
-            # for the descent and brakes the vehicle (PX4's velocity-only control).
+            # for the descent and brakes the vehicle (PX4's velocity-only control),
+            # unless it is not finite either (the estimator failsafe's descent).
             x[0:2] = sp.x_ref[0:2]
+            if not (math.isfinite(x[3]) and math.isfinite(x[4])):
+                x[3:5] = sp.x_ref[3:5]
         mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp))
         if mixed.saturated:
             self.saturated_cycles += 1

@@ -29,9 +29,10 @@ liveness and so a wall-clock matter):
 - geofence: farther than ``GF_MAX_HOR_DIST`` from home horizontally or
   ``GF_MAX_VER_DIST`` above it (0: that limit off) -> ``GF_ACTION`` (0 none, 1 warn,
   2 Hold, 3 Return, 4 terminate, 5 Land).
-- estimator: no finite IMU sample for ``IMU_LOSS_S``, or a non-finite estimate: with no
-  attitude no mode can fly the vehicle, so flight termination (PX4 too has no fallback
-  without attitude); a non-finite position alone: Land without position.
+- estimator: no finite IMU sample for ``IMU_LOSS_S``, or a non-finite attitude or
+  height: no mode can fly the vehicle, so flight termination (PX4 too has no fallback
+  without attitude); a non-finite horizontal position or velocity alone: Land without
+  position (the descent needs only the height).
 - attitude (PX4's failure detector): roll beyond ``FD_FAIL_R`` for ``FD_FAIL_R_TTRI`` s
   or pitch beyond ``FD_FAIL_P`` for ``FD_FAIL_P_TTRI`` s -> flight termination: a
   flipped or crashed vehicle never sits with its rotors running. The angles are the
@@ -186,15 +187,20 @@ class FailsafeMonitor:
             self._imu_valid_s = s.t_s
         attitude_known = (self._imu_valid_s is not None and s.t_s - self._imu_valid_s < IMU_LOSS_S
                           and est is not None and all(map(math.isfinite, est.euler_rad)))
-        position_finite = est is not None and all(map(math.isfinite, (*est.position_m,
-                                                                     *est.velocity_m_s)))
+        height_known = est is not None and math.isfinite(est.position_m[2]) \
+            and math.isfinite(est.velocity_m_s[2])
+        position_finite = height_known and all(map(math.isfinite, (
+            est.position_m[0], est.position_m[1], est.velocity_m_s[0], est.velocity_m_s[1])))
+        if not attitude_known or not height_known:   # nothing can fly it: terminate
+            action, severity = Action.TERMINATE, mavlink.MAV_SEVERITY_EMERGENCY
+            text = ("Estimator failed: no attitude, terminating" if not attitude_known
+                    else "Estimator failed: no height, terminating")
+        else:                                         # a descent needs only the height
+            action, severity = Action.DESCEND, mavlink.MAV_SEVERITY_CRITICAL
+            text = "Estimator failed: landing without position"
         self._hold(Condition.ESTIMATOR, self._imu_valid_s is not None
                    and (not attitude_known or not position_finite), s, triggers,
-                   Action.TERMINATE if not attitude_known else Action.DESCEND,
-                   mavlink.MAV_SEVERITY_EMERGENCY if not attitude_known
-                   else mavlink.MAV_SEVERITY_CRITICAL,
-                   "Estimator failed: no attitude, terminating" if not attitude_known
-                   else "Estimator failed: landing without position")
+                   action, severity, text)
         self._position(s, triggers, position_finite)
         self._geofence(s, triggers, position_finite)
         if attitude_known:
@@ -224,8 +230,11 @@ class FailsafeMonitor:
                 and s.wall_s - s.gcs_heard_wall_s > c.datalink_loss_s)
         if action is not None and s.in_mission and int(c.datalink_exceptions) & 1:
             action = None          # COM_DLL_EXCEPT: the mission flies on
+        if not lost:
+            self._hold(Condition.DATALINK, False, s, triggers, Action.WARN, 0, "")
+            return
         text = "Datalink lost" + (f": {action.name.lower()}" if action and s.in_air else "")
-        self._hold(Condition.DATALINK, lost, s, triggers,
+        self._hold(Condition.DATALINK, True, s, triggers,
                    action if action is not None and s.in_air else Action.WARN,
                    mavlink.MAV_SEVERITY_CRITICAL, text)
 

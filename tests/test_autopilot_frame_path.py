@@ -306,3 +306,36 @@ def test_a_reading_no_sensor_makes_is_refused_and_counted(rig, field, value):
     # AND a reading at the edge of the range is a measurement
     edge = decoder.decode(_hil_sensor(good, xgyro=39.9), time.perf_counter_ns())
     assert edge.imu is not None
+
+
+def test_a_frame_path_that_keeps_failing_ends_the_flight_after_0_2_s(rig, monkeypatch):
+    ap, frames, sent = rig
+    core = ap.core
+    for frame in frames(250):
+        ap._on_frames([frame])
+    t = core.estimator.estimate().time_s
+    assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         [1] + [math.nan] * 6, t) == M.MAV_RESULT_ACCEPTED
+    for frame in frames(10):     # armed: the rotors at idle
+        ap._on_frames([frame])
+
+    def boom(*_):
+        raise RuntimeError("a bug")
+    monkeypatch.setattr(core, "estimate", boom)
+    # GIVEN every frame's handling raising from now on (each answered with the last
+    # command: open loop)
+    failing = frames(50)
+    for frame in failing[:49]:
+        try:
+            ap._on_frames([frame])
+        except RuntimeError:
+            ap._frame_failed(frame)
+    assert core.commander.armed and max(sent[-1][1]) > 0.0
+    # WHEN the 50th in a row (0.2 s) fails too, THEN the flight is terminated: motors off
+    try:
+        ap._on_frames([failing[49]])
+    except RuntimeError:
+        ap._frame_failed(failing[49])
+    assert core.commander.terminated and not core.commander.armed
+    assert sent[-1][1] == [0.0] * 4
+    assert any("Frame path failing" in text for _, text in core.commander.status)

@@ -211,6 +211,11 @@ def test_no_imu_for_imu_loss_s_terminates_a_non_finite_position_descends():
     m = FailsafeMonitor()
     (trigger,) = m.update(situation(est=estimate(position=(NAN, 0.0, 5.0))))
     assert (trigger.condition, trigger.action) == (Condition.ESTIMATOR, Action.DESCEND)
+    # AND without a height no descent can be flown either: terminate
+    m = FailsafeMonitor()
+    (trigger,) = m.update(situation(est=estimate(position=(0.0, 0.0, NAN))))
+    assert (trigger.action, trigger.text) == (Action.TERMINATE,
+                                              "Estimator failed: no height, terminating")
 
 
 # -- the commander carries them out ----------------------------------------------------------
