@@ -1,34 +1,46 @@
 # The README's two commands: `make run` and `make test`. Both create .venv and install
-# the project into it on a fresh machine; the stamp makes that a no-op afterwards.
+# the project into it on a fresh machine; the stamps make that a no-op afterwards.
+# Two install sets: `make run` only what flying needs, `make test` adds the test and
+# study extras and MAVProxy.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed
+PIP := $(PY) -m pip install --quiet --disable-pip-version-check
+RUN_STAMP := $(VENV)/.installed-run
+TEST_STAMP := $(VENV)/.installed-test
+# MAVProxy with --no-deps: its declared dependencies add vtk and opencv-python (~850 MB)
+# for GUI modules the tests never load (tests/test_client_mavproxy.py passes without them).
+MAVPROXY := MAVProxy==1.8.75
 OUT ?= runs/latest
 PAPER_OUT ?= runs/paper
 
 .PHONY: run test bench reproduce clean
 
-$(STAMP): pyproject.toml
+$(RUN_STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test,study]'
+	$(PIP) -e .
 	# Compile the EKF's and the plant's kernels once (numba caches them beside the
 	# source), so that no process pays for it at its start.
 	$(PY) -c "import autopilot.estimation.ekf_kernels, sitl.dynamics"
-	touch $(STAMP)
+	touch $(RUN_STAMP)
 
-run: $(STAMP)
+$(TEST_STAMP): $(RUN_STAMP) pyproject.toml Makefile
+	$(PIP) -e '.[test,study]'
+	$(PIP) --no-deps $(MAVPROXY)
+	touch $(TEST_STAMP)
+
+run: $(RUN_STAMP)
 	$(PY) -m gcs_scripts.fly_circle --spawn --out $(OUT)
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(PY) -m pytest -q
 
-bench: $(STAMP)
+bench: $(RUN_STAMP)
 	$(PY) -m bench.bench_core --out runs/bench_core.json
 	$(PY) -m bench.bench_codec --out runs/bench_codec.json
 	$(PY) -m bench.bench_stack --out runs/bench_stack.json --core runs/bench_core.json
 
-reproduce: $(STAMP)
+reproduce: $(RUN_STAMP)
 	$(PY) -m experiments.reproduce_paper --out $(PAPER_OUT)
 
 clean:
