@@ -110,7 +110,11 @@ def run_study(controllers, cases, seeds, laps: int = 2, scheduler: str | None = 
     jobs = _jobs(controllers, cases, seeds)
     if serial:
         return [fly_run(k, c, s, laps) for k, c, s in jobs]
-    from dask.distributed import Client, LocalCluster, progress as show_progress
+    try:
+        from dask.distributed import Client, LocalCluster, progress as show_progress
+    except ImportError:   # `make run` installs only what flying needs
+        raise SystemExit("experiments.robustness: Dask is not installed: "
+                         "pip install -e '.[study]' (make test installs it)")
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
