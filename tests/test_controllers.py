@@ -136,3 +136,16 @@ def test_the_pid_cascade_flies_the_mission_through_the_flight_core():
     # integrators catch up (measured 22.0 mm xyz)
     assert nominal["xyz"] < 5e-3
     assert heavy["z"] < 1e-3 and heavy["xyz"] < 0.05
+
+
+def test_on_the_true_state_the_papers_law_leaves_no_residual_of_the_motor_lag():
+    # GIVEN perfect sensors, the paper's LQR (with its flatness feedforward) fed the true
+    # state instead of the estimate, and the simulator's 20 ms motor lag in the loop
+    log, _, _ = sensor_flight.fly_with_sensors("perfect", seed=0, laps=2,
+                                               control_on_truth=True)
+    # WHEN it flies the circle, THEN from lap 2 on it tracks to within 0.1 mm (measured
+    # 0.017 mm): the lag needs no feedforward of its own, and the 2.8-3.2 mm flown on the
+    # estimate is the estimator's error (HIL_GPS's 1e-7 deg steps are 11 mm North,
+    # 7.5 mm East), not the law's
+    steady = sensor_flight.summary(log)["tracking_rms_m"]
+    assert steady["xyz"] < 1e-4
