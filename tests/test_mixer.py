@@ -85,13 +85,24 @@ def infeasible(mixer: InverseMixer, wrench) -> bool:
                 or np.any(s > mixer.omega_max_rad_s ** 2 * (1 + 1e-9)))
 
 
+def expected_thrust(w) -> float:
+    """The stated thrust rule: clipped into range, then, when the full roll and pitch do
+    not fit under the ceiling, the mean rotor lowered to where they do, s_max - q, but not
+    below mid-range (where the most fits) and never raised."""
+    t = min(max(w[0], 4 * CT * S_MIN), 4 * CT * S_MAX)
+    q = max(abs(w[1]), abs(w[2])) / (2 * D * CT)
+    base = t / (4 * CT)
+    if base + q > S_MAX:
+        base = min(base, max(S_MAX - q, (S_MIN + S_MAX) / 2))
+    return 4 * CT * base
+
+
 def prioritised_scales(w) -> tuple[float, float]:
     """(k, m) of the stated order, [T', k tau_phi, k tau_theta, m tau_psi], found without
     mixer.py's closed form: rotors feasible <=> G [k, m] <= h (a polygon), so the largest
     k and then the largest m at it lie on a vertex; every line pair's crossing is tried.
     """
-    t = min(max(w[0], 4 * CT * S_MIN), 4 * CT * S_MAX)
-    base = t / (4 * CT)
+    base = expected_thrust(w) / (4 * CT)
     rp = np.array([-w[2], w[1], w[2], -w[1]]) / (2 * D * CT)
     yaw = np.array([-w[3], w[3], -w[3], w[3]]) / (4 * CQ)
     g = np.vstack([np.c_[rp, yaw], -np.c_[rp, yaw], [[1, 0], [-1, 0], [0, 1], [0, -1]]])
@@ -242,8 +253,9 @@ def test_positive_yaw_torque_speeds_up_rotors_2_and_4(params, mixer):
 
 # --- desaturation -----------------------------------------------------------------
 # Each case below is derived by hand from the hand inverse at the top of this file and
-# mixer.py's stated definition of the README's order: thrust kept (clipped only if
-# itself out of range); roll/pitch scaled together by the largest k in [0, 1] that fits
+# mixer.py's stated definition of the README's order: thrust clipped into range, and at
+# the ceiling lowered for roll/pitch down to mid-range at most (hover is below
+# mid-range: there thrust is kept); roll/pitch scaled together by the largest k in [0, 1] that fits
 # with SOME yaw factor m in [0, 1]; then yaw by the largest m that fits with that k.
 
 @pytest.mark.parametrize("yaw", [10.0, -10.0])
@@ -360,17 +372,50 @@ def test_yaw_that_rescues_a_roll_is_kept_before_roll_is_cut(params, mixer):
 
 
 def test_thrust_above_maximum_is_clipped_with_all_rotors_at_max(params, mixer):
-    # GIVEN a thrust above 4 cT omega_max^2 (= 9.17 N) plus small torques
+    # GIVEN a thrust above 4 cT omega_max^2 (= 9.17 N) and no torque
     t_max = 4 * 2.98e-6 * 877.0 ** 2
-    w = np.array([20.0, 0.1, -0.1, 0.01])
     # WHEN mixed
-    result = mixer.mix(w)
-    # THEN thrust is clipped to its maximum, all rotors at max, no torque left
+    result = mixer.mix(np.array([20.0, 0.0, 0.0, 0.0]))
+    # THEN thrust is clipped to its maximum, all rotors at max
     assert result.saturated is True
     np.testing.assert_allclose(result.omega_rad_s, 877.0, rtol=1e-12)
     assert result.wrench_achieved[0] == pytest.approx(t_max, rel=1e-12)
-    np.testing.assert_allclose(result.wrench_achieved[1:], 0.0, atol=TORQUE_TOL)
     assert mixer.thrust_range_n[1] == pytest.approx(t_max, rel=1e-12)
+
+
+def test_at_the_ceiling_thrust_gives_way_to_roll_and_pitch(params, mixer):
+    # GIVEN more thrust than the rotors make, with a roll and a pitch torque
+    d, t_max = 0.225, 4 * 2.98e-6 * 877.0 ** 2
+    w = np.array([20.0, 0.1, -0.1, 0.01])
+    # WHEN mixed
+    result = mixer.mix(w)
+    # THEN roll and pitch are kept in full and the thrust lowered to make room for them:
+    # rotors 1 (front, -pitch) and 2 (left, +roll) at omega_max, so the mean rotor is
+    # s_max - 0.1 / (2 d cT) and T' = T_max - 2 * 0.1 / d = 8.279 N (PX4's priority)
+    assert result.saturated is True
+    assert result.omega_rad_s[0] == result.omega_rad_s[1] == pytest.approx(877.0, rel=1e-12)
+    assert result.wrench_achieved[0] == pytest.approx(t_max - 2 * 0.1 / d, rel=1e-9)
+    np.testing.assert_allclose(result.wrench_achieved[1:3], [0.1, -0.1], rtol=1e-9)
+    # AND yaw, last in priority, is given up: +yaw would lift rotor 2 past its ceiling
+    assert result.wrench_achieved[3] == pytest.approx(0.0, abs=TORQUE_TOL)
+
+
+def test_thrust_is_lowered_only_to_mid_range_and_never_raised(params, mixer):
+    # GIVEN a roll torque larger than half the rotor range can make (s_max - s_min over 2,
+    # times 2 d cT: 0.509 N m) at full thrust, and the same roll at hover thrust
+    s_min, s_max, ct, d = 100.0 ** 2, 877.0 ** 2, 2.98e-6, 0.225
+    roll_max = (s_max - s_min) / 2 * 2 * d * ct
+    full = mixer.mix(np.array([9.0, 0.6, 0.0, 0.0]))
+    hover = mixer.mix(np.array([T_HOVER, 0.6, 0.0, 0.0]))
+    # THEN at full thrust the mean rotor goes down to mid-range, where the most roll fits:
+    # rotor 2 at max, rotor 4 at min, thrust 4 cT (s_min + s_max) / 2
+    assert full.omega_rad_s[1] == pytest.approx(877.0, rel=1e-12)
+    assert full.omega_rad_s[3] == pytest.approx(100.0, rel=1e-12)
+    assert full.wrench_achieved[0] == pytest.approx(2 * ct * (s_min + s_max), rel=1e-9)
+    assert full.wrench_achieved[1] == pytest.approx(roll_max, rel=1e-9)
+    # AND at hover (below mid-range) the thrust is kept, never raised to fit more roll
+    assert hover.wrench_achieved[0] == pytest.approx(T_HOVER, rel=1e-9)
+    assert hover.wrench_achieved[1] < roll_max
 
 
 @pytest.mark.parametrize("torques", [(0.0, 0.0, 0.0), (0.1, 0.1, 0.01)])
@@ -405,6 +450,7 @@ def test_desaturation_invariants_over_random_wrenches(params, mixer):
     # GIVEN 2000 random wrenches, many of them far outside the flight envelope
     rng = np.random.default_rng(7)
     t_min, t_max = mixer.thrust_range_n
+    lowered = 0
     for _ in range(2000):
         w = np.array([rng.uniform(-2.0, 15.0), rng.uniform(-1.5, 1.5),
                       rng.uniform(-1.5, 1.5), rng.uniform(-0.3, 0.3)])
@@ -426,13 +472,22 @@ def test_desaturation_invariants_over_random_wrenches(params, mixer):
             k, m = prioritised_scales(w)
             np.testing.assert_allclose(a[1:], [k * w[1], k * w[2], m * w[3]], rtol=0.0,
                                        atol=TORQUE_TOL, err_msg=str(w))
-        # AND thrust is only ever clipped, torques only ever shrunk toward zero
-        assert a[0] == pytest.approx(min(max(w[0], t_min), t_max), abs=THRUST_TOL)
+        # AND thrust is clipped, or lowered for roll and pitch (then they are kept in full
+        # or the rotors' mean sits mid-range), never raised; torques only ever shrink
+        clipped = min(max(w[0], t_min), t_max)
+        assert a[0] == pytest.approx(expected_thrust(w), abs=THRUST_TOL)
+        assert a[0] <= clipped + THRUST_TOL
+        if a[0] < clipped - THRUST_TOL:
+            lowered += 1
+            full = abs(a[1] - w[1]) < TORQUE_TOL and abs(a[2] - w[2]) < TORQUE_TOL
+            assert full or a[0] == pytest.approx(2 * CT * (S_MIN + S_MAX), abs=THRUST_TOL)
         for got, asked in zip(a[1:], w[1:]):
             assert got * math.copysign(1.0, asked) >= -TORQUE_TOL, (w, a)
             assert abs(got) <= abs(asked) + TORQUE_TOL, (w, a)
         # AND roll and pitch keep their ratio (they are scaled together)
         assert a[1] * w[2] == pytest.approx(a[2] * w[1], abs=1e-9)
+    # AND the draw holds requests where thrust gave way
+    assert lowered > 100
 
 
 @pytest.mark.parametrize("e", [2000.0, 5000.0])
@@ -467,19 +522,19 @@ def test_roll_pitch_are_not_cut_further_than_the_yaw_kept_requires(params, mixer
 def test_explicit_speed_limits_override_the_vehicle_file(params):
     # GIVEN a mixer limited to [200, 700] rad/s instead of the file's [100, 877]
     mixer = InverseMixer(params, omega_min_rad_s=200.0, omega_max_rad_s=700.0)
-    # hand calc: now the ceiling is nearer: 700^2 - S_HOVER = 105234.9 against
-    # S_HOVER - 200^2 = 344765.1, so rotor 2 stops at 700 rad/s, rotor 4 at
-    # sqrt(S_HOVER - 105234.9) = 528.71 rad/s, tau_phi = 2 d cT 105234.9 = 0.14112 N m
-    b = 700.0 ** 2 - S_HOVER
-    omega = [math.sqrt(S_HOVER), 700.0, math.sqrt(S_HOVER), math.sqrt(S_HOVER - b)]
-    assert omega[3] == pytest.approx(528.71, abs=0.005)
+    # hand calc: hover (S_HOVER = 384765.1) now lies above mid-range, (200^2 + 700^2) / 2 =
+    # 265000, so for a roll that fits nowhere the thrust gives way down to mid-range:
+    # rotor 2 at 700 rad/s, rotor 4 at 200, rotors 1 and 3 at sqrt(265000) = 514.78 rad/s,
+    # T = 4 cT 265000 = 3.1588 N, tau_phi = 2 d cT (700^2 - 265000) = 0.30173 N m
+    mid = (200.0 ** 2 + 700.0 ** 2) / 2
+    omega = [math.sqrt(mid), 700.0, math.sqrt(mid), 200.0]
     # WHEN asked for a large roll torque at hover
     result = mixer.mix(hover(params) + np.array([0.0, 5.0, 0.0, 0.0]))
-    # THEN the overrides are the bounds that bind (with the file's, rotor 4 would sit
-    # at 100 rad/s and tau_phi would be 0.50256 N m)
+    # THEN the overrides are the bounds that bind (with the file's, hover is below
+    # mid-range: the thrust would be kept and tau_phi would be 0.50256 N m)
     assert (mixer.omega_min_rad_s, mixer.omega_max_rad_s) == (200.0, 700.0)
     assert result.saturated is True
-    assert_mix_is(result, omega, [T_HOVER, 2 * D * CT * b, 0.0, 0.0])
+    assert_mix_is(result, omega, [4 * CT * mid, 2 * D * CT * (700.0 ** 2 - mid), 0.0, 0.0])
 
 
 @pytest.mark.parametrize("w_min, w_max", [(500.0, 400.0), (-1.0, 800.0), (100.0, math.inf)])

@@ -26,7 +26,11 @@ whose inverse is, per rotor, with ``c = T/4cT``, ``R = tau_phi/2dcT``,
 ``[T', k tau_phi, k tau_theta, m tau_psi]`` defined by, in order of priority:
 
 1. Thrust: ``T' = T`` clipped into ``[4 cT omega_min**2, 4 cT omega_max**2]`` (outside
-   that range no torque at all can be made; inside it T is kept exactly).
+   that range no torque at all can be made), then lowered, never raised, until the full
+   roll and pitch fit under the ceiling: the mean rotor ``c`` goes down to
+   ``s_max - max(|P|, |R|)``, but not below the middle of the range, where the most roll
+   and pitch fit (PX4's desaturation with airmode off: thrust is reduced for attitude,
+   never increased).
 2. Roll and pitch: ``k`` is the largest factor in [0, 1] for which SOME yaw factor
    ``m`` in [0, 1] makes all four rotors feasible. Roll and pitch are scaled together,
    so the tilt direction is kept.
@@ -54,8 +58,12 @@ Exact, a few float operations, no iteration.
 
 Why this order: thrust and roll/pitch torque keep the vehicle in the air and level,
 and a quadrotor's yaw authority (cQ, about 6 times smaller than d cT here) is the
-weakest and the least urgent, so yaw is given up first. Thrust is kept (not traded for
-attitude, as PX4 and ArduPilot may do) because the LQR's altitude loop asked for it.
+weakest and the least urgent, so yaw is given up first. At the ceiling, attitude comes
+before thrust, as in PX4 and ArduPilot: a vehicle that keeps its attitude and sinks
+recovers, one that keeps its thrust and loses its attitude does not. Keeping the thrust
+flipped a 20 % heavier vehicle taking off into a 5 m/s wind with turbulence
+(experiments.robustness, case combined, seed 17): thrust-to-weight 1.67, so at 40 deg of
+tilt the thrust asked for left no roll authority, and it rolled past 78 deg.
 
 Rotors are never clipped one by one into a different torque: the returned speeds
 produce exactly `MixResult.wrench_achieved` (the final clamp into the bounds only
@@ -271,17 +279,20 @@ class InverseMixer:
         saturated = not (lo_ok <= s[0] <= hi_ok and lo_ok <= s[1] <= hi_ok
                          and lo_ok <= s[2] <= hi_ok and lo_ok <= s[3] <= hi_ok)
         if saturated:
-            # 1. Thrust kept, clipped only if itself out of range.
+            # 1. Thrust clipped into range, then lowered (never raised) as far as the
+            # full roll and pitch need below the ceiling, but not below mid-range.
             c = min(max(c, s_min), s_max)
+            p, r = abs(pp), abs(rr)
+            q = p if p > r else r
+            if c + q > s_max:
+                c = min(c, max(s_max - q, 0.5 * (s_min + s_max)))
             a = c - s_min          # room below the common thrust level
             b = s_max - c          # room above it
-            p, r = abs(pp), abs(rr)
             u_lo, u_hi = (0.0, y) if y >= 0.0 else (y, 0.0)
             # 2. Largest k with some u in [u_lo, u_hi]: u's lower bounds
             # (p k - b, r k - a, u_lo) each below its upper bounds (a - p k, b - r k,
             # u_hi). Numerators are >= 0, so k stays in [0, 1].
             k = 1.0
-            q = p if p > r else r
             if q > 0.0:
                 k = min(k, 0.5 * (a + b) / q)
                 k = min(k, 2.0 * min(a, b) / (p + r))
