@@ -25,7 +25,6 @@ from autopilot.config import ConfigError
 from autopilot.control.config import ControllerConfig
 from autopilot.control.delay_adaptation import DelayAdaptation
 from autopilot.control.delay_lqr import DelayedLqrController, design_for_delay
-from autopilot.control.pid_cascade import PidCascadeController, derive_gains, gains_for_delay
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
@@ -58,6 +57,9 @@ class FlightCore:
         self.controller_cfg = controller
         self.controller, self.design = design_controller(vehicle, controller)
         pid = controller.type == "pid"
+        if pid:   # its module only for it, not on the start path (tests/test_footprint.py)
+            from autopilot.control.pid_cascade import (PidCascadeController, derive_gains,
+                                                       gains_for_delay)
         self.delay = DelayAdaptation(vehicle, controller,
                                      gains_for_delay if pid else design_for_delay)
         # The baseline cascade (--controller pid) flies instead of any LQR
@@ -176,6 +178,7 @@ class FlightCore:
         lo, hi = self.delay.range_frames
         period_ms = 1e3 / self.controller_cfg.rate_hz
         if self.pid is not None:    # PID gains for the delay, or for none
+            from autopilot.control.pid_cascade import PidCascadeController, derive_gains
             gains = derive_gains(self.vehicle, self.controller_cfg.rate_hz) \
                 if design is None else design
             if gains == self.pid.gains:
@@ -244,12 +247,14 @@ class FlightCore:
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
         x = estimate.state_vector()
-        if cmd.on_ground and not x[2] - self._ground_z_m > LIFT_OFF_M:
+        lifted = not cmd.on_ground or x[2] - self._ground_z_m > LIFT_OFF_M
+        if not lifted:
             # Spooled up but not yet off the ground: horizontal position and velocity are
             # not fed back, as PX4 does until lift-off. The ground holds the vehicle, and
             # a horizontal error there only tilts it over its legs (0.3 m tipped one
             # over). Off it, they are, long before the landed state says "in the air"
-            # (0.5 m): a 5 m/s wind had blown it 1.9 m away by then.
+            # (0.5 m): a 5 m/s wind had blown it 1.9 m away by then. And the mixer keeps
+            # the thrust before the torques until then (mixer.py, step 1).
             x[0:2], x[3:5] = sp.x_ref[0:2], sp.x_ref[3:5]
         elif cmd.descending:
             # Landing without position (a failsafe): the dead-reckoned position drifts
@@ -263,13 +268,13 @@ class FlightCore:
             if cmd.on_ground:
                 pid.reset()       # PX4 integrates nothing while landed
             mixed = self._last_mix = self.mixer.mix(
-                pid.update(x, sp, tuple(ref.acceleration_m_s2.tolist())))
+                pid.update(x, sp, tuple(ref.acceleration_m_s2.tolist())), lifted)
             pid.sent(mixed.wrench_achieved, mixed.saturated)
         elif delayed is None:
-            mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp))
+            mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp), lifted)
         else:   # frame numbers: the frames a burst skipped enter its model
             frame = round(t * self.controller_cfg.rate_hz)
-            mixed = self._last_mix = self.mixer.mix(delayed.update(x, sp, frame))
+            mixed = self._last_mix = self.mixer.mix(delayed.update(x, sp, frame), lifted)
             # (an LQI integrates only what the mixer delivered, and only in the air)
             delayed.sent(mixed.wrench_achieved, sp, not (mixed.saturated or cmd.on_ground))
         if mixed.saturated:
@@ -392,6 +397,7 @@ class FlightCore:
         if lqi is not None and self.delay.range_frames == (0, 0):
             self.delayed = DelayedLqrController(lqi, follows=self.delayed)
         if self.pid is not None and vehicle != self.vehicle:
+            from autopilot.control.pid_cascade import PidCascadeController, gains_for_delay
             self.pid = PidCascadeController(vehicle, gains_for_delay(
                 vehicle, controller_cfg, *self.delay.range_frames))
         self.delay.configure(vehicle, self.controller_cfg)

@@ -400,6 +400,16 @@ def test_at_the_ceiling_thrust_gives_way_to_roll_and_pitch(params, mixer):
     assert result.wrench_achieved[3] == pytest.approx(0.0, abs=TORQUE_TOL)
 
 
+def test_on_the_ground_the_thrust_is_kept_before_roll_and_pitch(params, mixer):
+    # GIVEN the request of the ceiling test, from a vehicle not yet off the ground
+    t_max = 4 * 2.98e-6 * 877.0 ** 2
+    result = mixer.mix(np.array([20.0, 0.1, -0.1, 0.01]), attitude_first=False)
+    # THEN the thrust is only clipped (the ground holds the vehicle level: lowering it for
+    # a torque there keeps a heavier vehicle on the ground), and no torque fits at all
+    assert result.wrench_achieved[0] == pytest.approx(t_max, rel=1e-12)
+    np.testing.assert_allclose(result.wrench_achieved[1:], 0.0, atol=TORQUE_TOL)
+
+
 def test_thrust_is_lowered_only_to_mid_range_and_never_raised(params, mixer):
     # GIVEN a roll torque larger than half the rotor range can make (s_max - s_min over 2,
     # times 2 d cT: 0.509 N m) at full thrust, and the same roll at hover thrust

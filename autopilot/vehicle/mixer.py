@@ -30,7 +30,9 @@ whose inverse is, per rotor, with ``c = T/4cT``, ``R = tau_phi/2dcT``,
    roll and pitch fit under the ceiling: the mean rotor ``c`` goes down to
    ``s_max - max(|P|, |R|)``, but not below the middle of the range, where the most roll
    and pitch fit (PX4's desaturation with airmode off: thrust is reduced for attitude,
-   never increased).
+   never increased). Not with ``attitude_first=False`` (a vehicle still on the ground,
+   which the ground holds level: there a torque asked for an estimator's tilt error of
+   2 deg kept the thrust below the weight, and it never took off).
 2. Roll and pitch: ``k`` is the largest factor in [0, 1] for which SOME yaw factor
    ``m`` in [0, 1] makes all four rotors feasible. Roll and pitch are scaled together,
    so the tilt direction is kept.
@@ -240,13 +242,17 @@ class InverseMixer:
             raise ValueError(f"wrench must have shape (4,), got {w.shape}")
         return self._minv @ w
 
-    def mix(self, wrench: Sequence[float] | np.ndarray) -> MixResult:
+    def mix(self, wrench: Sequence[float] | np.ndarray,
+            attitude_first: bool = True) -> MixResult:
         """Rotor speeds for a wrench, desaturated in the module's stated order.
 
         Parameters
         ----------
         wrench : array_like, shape (4,)
             Requested ``[T (N), tau_phi, tau_theta, tau_psi (N m)]``; must be finite.
+        attitude_first : bool
+            At the ceiling, lower the thrust for roll and pitch (in the air); False keeps
+            the thrust (on the ground, before lift-off).
 
         Returns
         -------
@@ -284,7 +290,7 @@ class InverseMixer:
             c = min(max(c, s_min), s_max)
             p, r = abs(pp), abs(rr)
             q = p if p > r else r
-            if c + q > s_max:
+            if attitude_first and c + q > s_max:
                 c = min(c, max(s_max - q, 0.5 * (s_min + s_max)))
             a = c - s_min          # room below the common thrust level
             b = s_max - c          # room above it
