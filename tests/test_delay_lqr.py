@@ -145,6 +145,25 @@ def test_the_adaptation_widens_at_once_narrows_late_and_never_returns_to_the_pap
     assert never.poll() is False and never.range_frames == (0, 0)
 
 
+def test_a_loop_one_frame_late_gets_its_design_at_once_without_the_worker():
+    # GIVEN a fresh adaptation (the 0..1 frame design is made at construction)
+    adapt = DelayAdaptation(VEHICLE, CONFIG)
+    # WHEN the first delay measured is one frame (a real-time start's first cycles)
+    adapt.add([0.004])
+    design = adapt.poll()
+    # THEN that very poll flies the design for 0..1 frames, and no worker was started
+    # (its spawn and imports took 4-5 s, and arming waited for them)
+    assert design is not False and design.checked_frames == (0, 2)
+    assert adapt.range_frames == (0, 1) and adapt._pool is None
+    assert adapt.unfit() is None
+    # AND after a parameter change it is not reused: the worker designs for the new one
+    adapt.configure(VEHICLE, CONFIG)
+    adapt.add([0.004])
+    assert adapt.poll() is False and adapt.designing
+    assert wait_design(adapt).checked_frames == (0, 2)
+    adapt.close()
+
+
 def test_a_new_design_takes_over_what_the_last_one_sent():
     # GIVEN two designs for 6 frames (one checked at 5..7, one at 3..9: another R, another
     # K), and a controller of the first that sent 8 commands

@@ -16,25 +16,32 @@ first delay seen, at a lower priority (nice +10): on a thread it held the interp
 lock for up to 140 ms at a time, and the frame loop, starved, sent no command for
 0.5 s (the simulator cut the motors). The frame path only polls for the result. With
 no delay (lockstep, or a link that adds none) it is the paper's K.
+
+The design for 0..1 frames, the one every real-time start needs (its first cycles are a
+frame late now and then), is made at construction, before the frame loop runs (~30 ms):
+the worker's spawn and imports took 4-5 s, and arming waited for them.
 """
 from __future__ import annotations
 
-import multiprocessing
 import os
 import signal
 from collections import deque
 from collections.abc import Callable, Iterable
-from concurrent.futures import Future, ProcessPoolExecutor
+from typing import TYPE_CHECKING
 
 from autopilot.control.config import ControllerConfig
 from autopilot.control.delay_lqr import DelayDesign, delay_frames, design_for_delay
 from autopilot.vehicle.params import VehicleParams
+
+if TYPE_CHECKING:   # the pool's modules come with the first design, not at the start
+    from concurrent.futures import Future, ProcessPoolExecutor
 
 __all__ = ["DelayAdaptation", "WINDOW", "SHRINK_FRAMES"]
 
 WINDOW = 250          # delays kept (10 s at 25 Hz)
 SHRINK_FRAMES = 2     # a range narrows only when the window is this much inside it
 WORKER_NICENESS = 10  # the design worker yields the CPU to the frame loop
+ONE_FRAME = (0, 1)    # the delays [frames] designed for at construction
 
 
 def _start_worker() -> None:
@@ -60,7 +67,9 @@ class DelayAdaptation:
         self._job: Future | None = None
         self._job_range = (0, 0)
         self._pool: ProcessPoolExecutor | None = None
+        self._ready: dict[tuple[int, int], object] = {}   # designs made here, by range
         self.configure(vehicle, config)
+        self._ready[ONE_FRAME] = design(vehicle, config, *ONE_FRAME)
 
     @property
     def designing(self) -> bool:
@@ -90,6 +99,7 @@ class DelayAdaptation:
     def configure(self, vehicle: VehicleParams, config: ControllerConfig) -> None:
         """The vehicle or the weights changed: the next poll designs anew (if delayed)."""
         self._vehicle, self._config = vehicle, config
+        self._ready.clear()           # made for the old ones: the worker designs anew
         if self._range != (0, 0):
             self._range = (-1, -1)    # no design is for this: redo it
             self._new = True
@@ -121,9 +131,15 @@ class DelayAdaptation:
         if wanted == (0, 0):
             self._range = wanted
             return None
+        for covered, design in self._ready.items():   # (1, 1) flies the 0..1 design
+            if covered[0] <= wanted[0] and wanted[1] <= covered[1]:
+                self._range = covered
+                return design
         if self._pool is None:
             # spawn: a fresh interpreter, nothing of this process's state (sockets, the
             # instance lock) inherited
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
             self._pool = ProcessPoolExecutor(
                 max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                 initializer=_start_worker)
