@@ -1,6 +1,7 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
 [--controller lqr|lqi|pid] [--instance N] [--params FILE] [--stage-times FILE] [--signing-key FILE]
+[--log DIR [--log-file-mb MB] [--log-max-mb MB]] [--sim-bind HOST] [--allow-remote]
 
 Parameters set from a ground station persist in --params (default: one file per instance
 under $XDG_STATE_HOME/quadpilot, ~/.local/state/quadpilot when unset); the config files
@@ -19,10 +20,23 @@ MAVLink 2 signing on the ground-station links (``autopilot.links.signing``): wit
 every ground-station packet is signed and only signed ones are taken. The key file
 (one line: 64 hex digits, or a passphrase) must be the owner's alone (``chmod 600``):
 anything else stops the start with status 2, naming the file, never the key. A key set
-by SETUP_SIGNING is kept in the same file."""
+by SETUP_SIGNING is kept in the same file.
+
+--log DIR: a tlog of every packet sent and received on every link (``autopilot.onboard_log``,
+docs/onboard_log.md), a new set of files at each start, rotated and capped; a folder that
+cannot be written stops the start with status 2.
+
+Links (docs/mavlink_interface.md, "Transports"): --sim udp:HOST:PORT or serial:DEVICE:BAUD
+(a baud too slow for the stream stops the start with status 2); --sim-bind HOST, the
+simulator link's local address (127.0.0.1 for a simulator on loopback). A link that binds
+or sends beyond this machine's loopback needs --allow-remote (status 2 otherwise, before
+anything is bound; with it a warning: the simulator link is never signed, the
+ground-station links only with --signing-key). A serial port that cannot be opened, or
+an address that cannot be bound, stops the start with status 1."""
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from pathlib import Path
@@ -31,6 +45,13 @@ from pathlib import Path
 # ~3 s) after it, so that a second autopilot refuses at once.
 from autopilot.config import CONFIG_DIR
 from autopilot.instance_lock import InstanceLocked, acquire, instance_state_dir
+
+
+#: The onboard log's limits for a companion's SD card (docs/onboard_log.md): a flight logs
+#: 80 kB per simulated second (measured), so in real time a 50 MB file is ~10 min and
+#: 1000 MB ~3.5 h (ten 20-minute flights), an eighth of the smallest card shipped (8 GB).
+DEFAULT_LOG_FILE_MB = 50.0
+DEFAULT_LOG_MAX_MB = 1000.0
 
 
 def default_params_path(instance: int) -> Path:
@@ -50,10 +71,21 @@ def main(argv=None) -> int:
     parser.add_argument("--config", type=Path, default=CONFIG_DIR,
                         help="folder with vehicle.toml, controller.toml, estimator.toml")
     parser.add_argument("--sim", default=None,
-                        help="simulator link, udp:HOST:PORT (default udp:127.0.0.1:4560+N)")
+                        help="simulator link, udp:HOST:PORT or serial:DEVICE:BAUD (PX4's "
+                             "HITL; a baud that cannot carry the 250 Hz stream is refused) "
+                             "(default udp:127.0.0.1:4560+N)")
     parser.add_argument("--gcs", action="append", default=None, metavar="URL",
-                        help="ground-station link, any pymavlink connection string; "
-                             "repeatable (default udpout:127.0.0.1:14550 and :14540+N)")
+                        help="ground-station link, any pymavlink connection string or "
+                             "serial:DEVICE:BAUD; repeatable (default udpout:127.0.0.1:14550 "
+                             "and :14540+N)")
+    parser.add_argument("--sim-bind", default=None, metavar="HOST",
+                        help="local address of the UDP simulator link (default: 127.0.0.1 "
+                             "when the simulator is on loopback; otherwise it must be given)")
+    parser.add_argument("--allow-remote", action="store_true",
+                        help="let links bind or send beyond this machine's loopback (a "
+                             "--sim-bind or --gcs host that is not 127.x): the simulator link "
+                             "is never signed, the ground-station links only with "
+                             "--signing-key")
     parser.add_argument("--estimator", default=None, metavar="NAME",
                         help="estimator to fly on, ekf or complementary (default: "
                              "estimator.toml's type)")
@@ -74,9 +106,20 @@ def main(argv=None) -> int:
                              "64 hex digits or a passphrase (its SHA-256, as MAVProxy's "
                              "'signing key'), mode 0600; SETUP_SIGNING writes it (default: "
                              "signing.key beside the parameter file, used if it exists)")
+    parser.add_argument("--log", type=Path, default=None, metavar="DIR",
+                        help="write a tlog of every packet sent and received on every link "
+                             "into DIR: one file per link, a new set at each start")
+    parser.add_argument("--log-file-mb", type=float, default=DEFAULT_LOG_FILE_MB, metavar="MB",
+                        help="--log: begin the next set before a file would pass MB "
+                             "(default %(default)g)")
+    parser.add_argument("--log-max-mb", type=float, default=DEFAULT_LOG_MAX_MB, metavar="MB",
+                        help="--log: delete the oldest sets while the folder's pass MB "
+                             "(default %(default)g)")
     args = parser.parse_args(argv)
     if not 0 <= args.instance < 100:
         parser.error("--instance must be 0..99")
+    if not 0 < args.log_file_mb <= args.log_max_mb:
+        parser.error("--log-file-mb must be above 0 and at most --log-max-mb")
     params_path = args.params or default_params_path(args.instance)
     # First: a second autopilot of this vehicle must not bind, send or write anything.
     # The instance's lock only on its own simulator link: a process given --sim (a test,
@@ -107,6 +150,9 @@ def main(argv=None) -> int:
             print(f"autopilot: {e}", file=sys.stderr)
             return 2
 
+    # pymavlink's mavutil loads the dialect this names at its import ("all" when unset:
+    # 7 MB and 0.1 s of message classes); the autopilot speaks common (links/mavlink.py)
+    os.environ.setdefault("MAVLINK_DIALECT", "common")
     from autopilot import parameters
     from autopilot.app import Autopilot, AutopilotConfig
     from autopilot.config import ConfigError
@@ -114,11 +160,16 @@ def main(argv=None) -> int:
     from autopilot.control.lqr import UnstableLoopError
     from autopilot.estimation.select import ESTIMATORS, load_estimator_config
     from autopilot.links.gcs_link import default_gcs_urls
-    from autopilot.links.mavlink import PortInUse
+    from autopilot.links.mavlink import (LinkRefused, LinkUnavailable, PortInUse,
+                                         refuse_remote_gcs, remote_warning,
+                                         serial_telemetry_warning)
+    from autopilot.onboard_log import LogConfig, OnboardLogError
     from autopilot.vehicle.params import load_vehicle
     if args.estimator is not None and args.estimator not in ESTIMATORS:
         parser.error(f"argument --estimator: invalid choice: {args.estimator!r} "
                      f"(choose from {', '.join(map(repr, sorted(ESTIMATORS)))})")
+    if args.allow_remote:   # said before anything is bound
+        print(f"autopilot: {remote_warning(signing_key is not None)}", file=sys.stderr)
     persisted: dict[str, float] = {}
     if args.stage_times is not None:   # a path that cannot be written fails now, not at exit
         try:
@@ -142,11 +193,21 @@ def main(argv=None) -> int:
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
             system_id=args.instance + 1,
             param_defaults=defaults, params_persisted=persisted, params_path=params_path,
-            stage_times=args.stage_times, signing_key=signing_key, signing_key_path=key_path)
+            stage_times=args.stage_times, signing_key=signing_key, signing_key_path=key_path,
+            log=None if args.log is None else LogConfig(
+                args.log, int(args.log_file_mb * 1e6), int(args.log_max_mb * 1e6)),
+            sim_bind=args.sim_bind, allow_remote=args.allow_remote)
+        refuse_remote_gcs(cfg.gcs_urls, args.allow_remote)   # before any link is bound
         autopilot = Autopilot(cfg)
-    except PortInUse as e:
+    except (PortInUse, LinkUnavailable) as e:
         print(f"autopilot: {e.strerror}", file=sys.stderr)
         return 1
+    except LinkRefused as e:
+        print(f"autopilot: {e}", file=sys.stderr)
+        return 2
+    except OnboardLogError as e:
+        print(f"autopilot: {e.strerror}", file=sys.stderr)
+        return 2
     except (ConfigError, UnstableLoopError, ValueError) as e:
         where = f" (with the parameters in {params_path})" if persisted else ""
         print(f"autopilot: {e}{where}", file=sys.stderr)
@@ -157,9 +218,13 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    for url in cfg.gcs_urls:
+        if url.startswith("serial:") and (warning := serial_telemetry_warning(url)):
+            print(f"autopilot: warning: {warning}", file=sys.stderr)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
           f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, signing "
-          + (f"on (key file {key_path})" if signing_key else "off"), file=sys.stderr)
+          + (f"on (key file {key_path})" if signing_key else "off") + ", log "
+          + (autopilot.log.describe() if autopilot.log else "off"), file=sys.stderr)
     try:
         autopilot.run()
     finally:

@@ -27,13 +27,15 @@ from autopilot.estimation.select import EstimatorConfig
 from autopilot.gcs_service import GcsService
 from autopilot.links.gcs_link import GcsLinks
 from autopilot.links.mavlink import mavlink
-from autopilot.links.sim_link import SimLink
+from autopilot.links.sim_link import open_sim_link
 from autopilot.messages import SensorFrame
 from autopilot.mission.protocol import MissionServer
+from autopilot.onboard_log import LogConfig, OnboardLog
 from autopilot.parameters import ParamServer
 from autopilot import telemetry
 from autopilot.telemetry_publisher import TelemetryPublisher
 from autopilot.vehicle.params import VehicleParams
+from hilwire.serial_port import is_serial_url
 
 __all__ = ["AutopilotConfig", "Autopilot"]
 
@@ -69,6 +71,9 @@ class AutopilotConfig:
     stage_times: Path | None = None          # write StageTimes' summary here at exit
     signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on
     signing_key_path: Path | None = None     # where SETUP_SIGNING's key is kept
+    log: LogConfig | None = None             # the onboard log of every link (None: off)
+    sim_bind: str | None = None              # the simulator link's local host (None: loopback)
+    allow_remote: bool = False               # may a link bind beyond loopback
 
 
 class Autopilot:
@@ -76,7 +81,7 @@ class Autopilot:
 
     def __init__(self, cfg: AutopilotConfig):
         self.cfg = cfg
-        self.sim = SimLink(cfg.sim_url, cfg.system_id)
+        self.sim = open_sim_link(cfg.sim_url, cfg.system_id, cfg.sim_bind, cfg.allow_remote)
         self.gcs = GcsLinks(cfg.gcs_urls, cfg.system_id, signing_key=cfg.signing_key)
         self.params = ParamServer(self.gcs.mav, cfg.param_defaults, cfg.params_persisted,
                                   save=cfg.params_path, is_armed=lambda: self.core.commander.armed)
@@ -114,6 +119,18 @@ class Autopilot:
                                  f"quadpilot: estimator {self.core.estimator.name}, "
                                  f"{cfg.controller.type.upper()} at "
                                  f"{cfg.controller.rate_hz:g} Hz"))
+        # Last: a failure above leaves no log files behind
+        self.log = None if cfg.log is None else self._open_log(cfg.log)
+
+    def _open_log(self, config: LogConfig) -> OnboardLog:
+        """The onboard log: files gcs0, gcs1, ... (the ground-station links in their
+        order) and sim; every link hands it what it sends and receives."""
+        names = [f"gcs{i}" for i in range(len(self.gcs.links))] + ["sim"]
+        sim = len(names) - 1
+        log = OnboardLog(config, names, streams=[sim] if is_serial_url(self.cfg.sim_url) else [])
+        self.gcs.log = log.record
+        self.sim.tap = log.tap(sim)
+        return log
 
     # -- the loop ------------------------------------------------------------------
     def run(self) -> None:
@@ -165,6 +182,8 @@ class Autopilot:
                 # draining every link each time would cost more than the controller.
                 next_poll = now + GCS_POLL_PERIOD_S
                 self.service.serve(now)
+                if self.log is not None:   # the frames since the last poll at once: in
+                    self.log.service(now)  # lockstep half the cost of once a frame
             try:
                 self._send_status_texts()
                 self.gcs.flush()
@@ -352,6 +371,7 @@ class Autopilot:
               f"implausible sim {self.sim.decoder.implausible}, foreign sim {self.sim.foreign}, "
               f"gcs {self.gcs.malformed}, unsigned refused {self.gcs.unsigned_refused}, "
               f"bad signatures {self.gcs.bad_signatures}, replayed {self.gcs.replayed}, "
+              f"gcs writes dropped {self.gcs.tx_dropped}, "
               f"offboard setpoints "
               f"refused {self.service.refused_setpoints}, handler errors {self.service.handler_errors}, "
               f"frame errors {self.frame_errors}, link errors {self.link_errors}; cycle p50 "
@@ -360,6 +380,8 @@ class Autopilot:
         self.core.close()
         self.sim.close()
         self.gcs.close()
+        if self.log is not None:   # last: everything sent is in it
+            print(f"autopilot: {self.log.close()}", file=sys.stderr)
 
 
 def _collect_garbage() -> None:

@@ -3,11 +3,15 @@
 [--seed N] [--instance N] [--truth FILE] [--hold-disarmed-after T] [--stage-times FILE]
 [--fault KIND@T[+DUR] ...] [--link-loss P] [--link-delay-ms D[:J]] [--wind N,E,D]
 [--turbulence none|light|moderate|severe] [--aero] [--mass-scale K] [--inertia-scale K]
-[--thrust-scale K] [--motor-tau-s T]``
+[--thrust-scale K] [--motor-tau-s T] [--bind HOST [--allow-remote] | --link
+serial:DEVICE:BAUD]``
 
-Binds UDP 127.0.0.1:(4560 + N), waits for the autopilot's HEARTBEAT, then serves
-sensor frames, one datagram each (HIL_GPS, BATTERY_STATUS, HIL_SENSOR,
-HIL_STATE_QUATERNION: docs/mavlink_interface.md, "Simulator link"). With
+Binds UDP 127.0.0.1:(4560 + N) (``--bind HOST``: another address; beyond loopback
+only with ``--allow-remote``), or opens ``--link serial:DEVICE:BAUD`` (PX4's HITL over
+USB or a UART; a baud that cannot carry the stream exits 2), waits for the autopilot's
+HEARTBEAT, then serves sensor frames, one datagram each (HIL_GPS, BATTERY_STATUS,
+HIL_SENSOR, HIL_STATE_QUATERNION, the last not over a serial link:
+docs/mavlink_interface.md, "Simulator link"). With
 ``--stage-times FILE`` it writes at exit where each frame's time went (dynamics, sensors,
 encode, socket, truth: medians and p99 in microseconds, `sitl.server.StageTimes`). The
 vehicle and its battery come from
@@ -22,8 +26,10 @@ drag model of ``DIR/vehicle.toml [aero]``; the mismatch flags fly a vehicle othe
 configured one (`sitl.wind`); the autopilot, reading the config unchanged, never knows.
 Without any of them the plant is the paper's. Logs go to stderr.
 Exit status: 0 after SIGTERM/SIGINT or when the autopilot has fallen silent, 1 when
-the port is taken or the truth or stage-times file cannot be created, 2 for a bad command
-line or config file (a mismatch the rotors cannot hover is one).
+the port is taken (or the serial port cannot be opened) or the truth or stage-times file
+cannot be created, 2 for a bad command line or config file (a mismatch the rotors cannot
+hover is one, a non-loopback --bind without --allow-remote another, a serial baud too
+slow for the stream a third).
 """
 from __future__ import annotations
 
@@ -34,6 +40,7 @@ import sys
 from pathlib import Path
 
 from autopilot.config import CONFIG_DIR, ConfigError
+from hilwire.serial_port import parse_serial_url
 from sitl.faults import FaultSpecError, parse_fault, parse_link_delay, parse_link_loss
 from sitl.server import MAX_INSTANCE, ServerOptions, serve
 from sitl.wind import (TURBULENCE_LEVELS, Mismatch, World, WorldSpecError, parse_motor_tau,
@@ -60,6 +67,14 @@ _non_negative = _checked(float, lambda v: v >= 0.0, "a finite number >= 0")
 _instance = _checked(int, lambda v: 0 <= v <= MAX_INSTANCE,
                      f"in 0..{MAX_INSTANCE} (system id N+1 is one byte)")
 _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port in 1..65535")
+
+
+def _serial_link(text: str):
+    """--link: serial:DEVICE:BAUD (the only other link than the UDP default)."""
+    try:
+        return parse_serial_url(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _spec(parse):
@@ -90,7 +105,8 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
     parser = argparse.ArgumentParser(
         prog="python -m sitl",
         description="quadpilot simulator: the paper's quadrotor plant and sensors behind "
-                    "PX4's simulator MAVLink API (UDP 127.0.0.1:4560+N).")
+                    "PX4's simulator MAVLink API (UDP 127.0.0.1:4560+N, or a serial "
+                    "port).")
     parser.add_argument("--config", type=Path, default=CONFIG_DIR, metavar="DIR",
                         help="folder with vehicle.toml and sensors.toml (default: %(default)s)")
     timing = parser.add_mutually_exclusive_group()
@@ -163,6 +179,20 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
     world.add_argument("--motor-tau-s", type=_spec(parse_motor_tau), metavar="T",
                        help="the motors' time constant T in (0, 1] s instead of "
                             "vehicle.toml's (default: as configured)")
+    link = parser.add_argument_group(
+        "the link",
+        "UDP on 127.0.0.1 by default. The simulator link is never signed: an address beyond "
+        "this machine's loopback lets whoever reaches it take the autopilot's place.")
+    link.add_argument("--bind", metavar="HOST",
+                      help="the UDP address to bind (port 4560+N); one that is not "
+                           "loopback (127.x) needs --allow-remote (default: 127.0.0.1)")
+    link.add_argument("--allow-remote", action="store_true",
+                      help="let --bind take an address other machines can reach")
+    link.add_argument("--link", type=_serial_link, metavar="serial:DEVICE:BAUD",
+                      help="serve the autopilot over this serial port instead of UDP "
+                           "(raw 8N1, e.g. serial:/dev/ttyACM0:921600): one byte stream, "
+                           "the ground truth not sent; a baud that cannot carry the 250 Hz "
+                           "stream (x --speed) with 20 %% to spare is refused")
     # Undocumented, for tests: a port instead of 4560 + N (parallel test runs each take a
     # free one), and the wall seconds of autopilot silence before the idle exit.
     parser.add_argument("--port", type=_port, help=argparse.SUPPRESS)
@@ -177,6 +207,15 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                      "change nothing the autopilot sees")
     if a.seed < 0:
         parser.error(f"--seed must be >= 0 (numpy seeds are non-negative), got {a.seed}")
+    if a.link is not None and a.bind is not None:
+        parser.error("--bind is for the UDP link, not --link serial:...")
+    try:
+        return _options(a)
+    except ValueError as e:    # what ServerOptions refuses (--bind beyond loopback, ...)
+        parser.error(str(e))
+
+
+def _options(a: argparse.Namespace) -> ServerOptions:
     return ServerOptions(config_dir=a.config, speed=a.speed, sensors=a.sensors, seed=a.seed,
                          instance=a.instance, truth=a.truth, idle_exit_s=a.idle_exit,
                          port_override=a.port, hold_disarmed_after_s=a.hold_disarmed_after,
@@ -185,7 +224,9 @@ def parse_args(argv: list[str] | None = None) -> ServerOptions:
                          world=World(wind_ned_m_s=a.wind, turbulence=a.turbulence,
                                      aero=a.aero,
                                      mismatch=Mismatch(a.mass_scale, a.inertia_scale,
-                                                       a.thrust_scale, a.motor_tau_s)))
+                                                       a.thrust_scale, a.motor_tau_s)),
+                         bind=a.bind or "127.0.0.1", allow_remote=a.allow_remote,
+                         serial=a.link)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -68,6 +68,7 @@ import signal
 import socket
 import time
 import dataclasses
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -81,6 +82,10 @@ from autopilot.vehicle.frames import (enu_to_ned, flu_to_frd, quat_enu_flu_to_ne
                                       quat_to_rotation)
 from autopilot.vehicle.params import VehicleParams, load_vehicle
 import hilwire
+from hilwire import budget
+from hilwire.hosts import is_loopback, resolve
+from hilwire.serial_port import WRITE_TIMEOUT_S, SerialPort, SerialSpec
+from hilwire.stream import StreamDecoder
 from sitl.battery import Battery, BatteryConfig, BatteryReading, load_battery_config
 from sitl.dynamics import (AeroConstants, PlantConstants, hover_state, rk4_steps,
                            rk4_steps_aero, specific_force_body, specific_force_body_aero)
@@ -259,6 +264,7 @@ class Simulation:
         self._faults_t_us = -1          # the frame time whose faults are applied [us]
         self._faults_next_us = 0        # the next time the faults may change [us]
         self._withheld = 0              # HIL_SENSOR bits of the sensors a fault silenced
+        self.truth_on_link = True       # encode() packs the ground truth (serial: not)
 
     @property
     def time_usec(self) -> int:
@@ -349,13 +355,15 @@ class Simulation:
 
     def encode(self, timesync: Sequence[tuple[int, int]] = ()) -> bytes:
         """The sensed frame as one datagram: the TIMESYNC answers (tc1, ts1) [ns] given,
-        its sensor messages (``datagrams``), then its HIL_STATE_QUATERNION, concatenated.
-        The autopilot's decoder takes the frame at HIL_SENSOR and skips the truth by its
-        header. Pack once per frame (each message takes the next sequence number): a
-        resend sends these bytes again."""
+        its sensor messages (``datagrams``), then its HIL_STATE_QUATERNION (unless
+        ``truth_on_link`` is False: a serial link), concatenated. The autopilot's decoder
+        takes the frame at HIL_SENSOR and skips the truth by its header. Pack once per
+        frame (each message takes the next sequence number): a resend sends these bytes
+        again."""
         out = [self.wire.timesync(tc1, ts1) for tc1, ts1 in timesync]
         out += self._sensor_messages()
-        out.append(self.truth_datagram())
+        if self.truth_on_link:
+            out.append(self.truth_datagram())
         return b"".join(out)
 
     def frame_datagram(self) -> bytes:
@@ -551,6 +559,14 @@ class ServerOptions:
         ``--link-delay-ms D[:J]`` (real time only).
     world : World
         ``--wind``, ``--turbulence``, ``--aero`` and the mismatch flags (`sitl.wind`).
+    bind : str
+        The UDP link's local address (``--bind``); beyond loopback only with
+        `allow_remote` (ValueError otherwise).
+    allow_remote : bool
+        ``--allow-remote``.
+    serial : SerialSpec or None
+        ``--link serial:DEVICE:BAUD``: the link is that serial port instead of UDP (no
+        link faults then; the ground truth is not sent over it).
     """
 
     config_dir: Path = CONFIG_DIR
@@ -567,6 +583,9 @@ class ServerOptions:
     link_loss: float = 0.0
     link_delay: LinkDelay | None = None
     world: World = NOMINAL_WORLD
+    bind: str = "127.0.0.1"
+    allow_remote: bool = False
+    serial: SerialSpec | None = None
 
     def __post_init__(self):
         if self.hold_disarmed_after_s is not None and self.speed is not None:
@@ -577,10 +596,18 @@ class ServerOptions:
                              "each answer, so a delay only slows the wall clock")
         if not 0.0 <= self.link_loss < 1.0:
             raise ValueError(f"link loss must be in [0, 1), got {self.link_loss}")
+        if self.serial is not None and (self.link_loss or self.link_delay is not None):
+            raise ValueError("--link-loss and --link-delay-ms act on UDP datagrams, not on "
+                             "a serial link")
+        if not (self.allow_remote or is_loopback(resolve(self.bind))):
+            raise ValueError(f"--bind {self.bind} is not a loopback address, and the "
+                             f"simulator link is never signed: anyone who reaches it could "
+                             f"take the autopilot's place (its first HEARTBEAT connects); "
+                             f"add --allow-remote to bind it anyway")
 
     @property
     def port(self) -> int:
-        """UDP port the simulator binds on 127.0.0.1."""
+        """UDP port the simulator binds on `bind`."""
         return self.port_override if self.port_override is not None else BASE_PORT + self.instance
 
     @property
@@ -680,26 +707,66 @@ def _on_signal(signum, _frame):
 _TIMEOUT = (BlockingIOError, socket.timeout)
 
 
-class _Link:
+_LINK_IDS = (hilwire.HEARTBEAT, hilwire.HIL_ACTUATOR_CONTROLS, hilwire.TIMESYNC)
+
+
+class _LinkState:
+    """What the simulator knows of the autopilot over any transport: when it was last
+    heard, and its TIMESYNC requests and their answers (`stamp_timesync`)."""
+
+    carries_truth = True         # whether frames carry the ground truth
+    delayed = False              # whether a link delay holds datagrams back
+
+    def __init__(self, stats: Stats):
+        self._timesync_asked: list[int] = []     # requests' ts1 [ns], not yet stamped
+        self._timesync_answers: list[tuple[int, int]] = []   # (tc1, ts1) [ns] to send
+        self.stats = stats
+        self.last_heard = time.monotonic()
+
+    def stamp_timesync(self, time_usec: int) -> None:
+        """The TIMESYNC requests taken in are answered with `time_usec`, the simulated
+        time from which the command that came with them is applied: tc1 - ts1 is then the
+        loop's delay in simulated time (0 in lockstep; what the link adds in real time)."""
+        if self._timesync_asked:
+            tc1 = max(1, time_usec * 1000)        # tc1 = 0 would be a request
+            self._timesync_answers += [(tc1, ts1) for ts1 in self._timesync_asked]
+            self._timesync_asked.clear()
+
+    def take_timesync(self) -> list[tuple[int, int]]:
+        """The answers (tc1, ts1) [ns] to send with the next frame."""
+        answers, self._timesync_answers = self._timesync_answers, []
+        return answers
+
+    def forget_timesync(self) -> None:
+        """The requests taken in since the last stamp came with a command that is not
+        applied (a stale answer): they go unanswered."""
+        self._timesync_asked.clear()
+
+
+class _Link(_LinkState):
     """The simulator's UDP socket and what it knows about the autopilot.
 
     With link faults (`LinkModel`): each datagram sent may be dropped (counted, not
     sent), each received may be discarded before decoding (counted), and with a delay
     both ways go through a `DelayLine`: what is sent leaves when due (`flush`, `wait`),
     what arrives is decoded when due (`receive`). The socket is then non-blocking.
+    ``settimeout``, ``setblocking`` and ``close`` are the socket's.
     """
 
-    def __init__(self, port: int, stats: Stats, model: LinkModel | None = None):
+    def __init__(self, host: str, port: int, stats: Stats, model: LinkModel | None = None):
+        super().__init__(stats)
+        self.address = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.rx = hilwire.Decoder(accept=(hilwire.HEARTBEAT, hilwire.HIL_ACTUATOR_CONTROLS,
-                                          hilwire.TIMESYNC))
-        self._timesync_asked: list[int] = []     # requests' ts1 [ns], not yet stamped
-        self._timesync_answers: list[tuple[int, int]] = []   # (tc1, ts1) [ns] to send
+        try:
+            self.sock.bind(self.address)
+        except OSError:
+            self.sock.close()
+            raise
+        self.settimeout, self.setblocking = self.sock.settimeout, self.sock.setblocking
+        self.close = self.sock.close
+        self.rx = hilwire.Decoder(accept=_LINK_IDS)
         self.peer_system = 0                 # the system id of the last message heard
-        self.stats = stats
         self.peer: tuple[str, int] | None = None
-        self.last_heard = time.monotonic()
         faulty = model is not None and (model.loss > 0.0 or model.delay is not None)
         self.model = model if faulty else None
         self.delayed = faulty and model.delay is not None
@@ -761,19 +828,8 @@ class _Link:
             self._timesync_asked.extend(asked)
         return msg
 
-    def stamp_timesync(self, time_usec: int) -> None:
-        """The TIMESYNC requests taken in are answered with `time_usec`, the simulated
-        time from which the command that came with them is applied: tc1 - ts1 is then the
-        loop's delay in simulated time (0 in lockstep; what the link adds in real time)."""
-        if self._timesync_asked:
-            tc1 = max(1, time_usec * 1000)        # tc1 = 0 would be a request
-            self._timesync_answers += [(tc1, ts1) for ts1 in self._timesync_asked]
-            self._timesync_asked.clear()
-
-    def take_timesync(self) -> list[tuple[int, int]]:
-        """The answers (tc1, ts1) [ns] to send with the next frame."""
-        answers, self._timesync_answers = self._timesync_answers, []
-        return answers
+    def describe_peer(self) -> str:
+        return f"from {self.peer[0]}:{self.peer[1]} (system {self.peer_system})"
 
     def send(self, datagram: bytes) -> None:
         model = self.model
@@ -836,11 +892,78 @@ class _Link:
                 self._take_in()
 
 
-def _wait_for_heartbeat(link: _Link) -> None:
+class _SerialLink(_LinkState):
+    """The link over a serial port (``--link serial:DEVICE:BAUD``, PX4's HITL): one byte
+    stream, so a packet may be split over reads and several come in one (the decoder
+    keeps a partial packet); each message is taken in on its own, in order. Nobody else
+    is on the wire, so there are no foreign senders. The frames go without the ground
+    truth (`hilwire.budget`: half the bytes; the autopilot skips it unread). Refused
+    packets and skipped bytes count as bad datagrams. The same calls as `_Link`:
+    ``receive`` raises TimeoutError (BlockingIOError when non-blocking) when nothing
+    came in time."""
+
+    carries_truth = False
+
+    def __init__(self, spec: SerialSpec, stats: Stats):
+        super().__init__(stats)
+        self.port = SerialPort(spec)
+        self.rx = StreamDecoder(accept=_LINK_IDS)
+        self._messages: deque = deque()      # taken in, not yet received
+        self._timeout_s: float | None = None  # None: block; 0: non-blocking
+        self.close = self.port.close
+        self.send = self.port.write
+
+    def settimeout(self, timeout_s: float | None) -> None:
+        self._timeout_s = timeout_s
+
+    def setblocking(self, flag: bool) -> None:
+        self._timeout_s = None if flag else 0.0
+
+    def describe_peer(self) -> str:
+        return f"on {self.port.spec.device}"
+
+    def receive(self):
+        """The next message from the autopilot (HEARTBEAT or HIL_ACTUATOR_CONTROLS)."""
+        messages = self._messages
+        if not messages:
+            timeout = self._timeout_s
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while not messages:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                if not self.port.wait(left):
+                    raise BlockingIOError("nothing came") if timeout == 0.0 \
+                        else TimeoutError("nothing came")
+                self._take_in(self.port.read())
+        return messages.popleft()
+
+    def _take_in(self, chunk: bytes) -> None:
+        rx = self.rx
+        refused = rx.refused
+        for _, fields in rx.feed(chunk):
+            if fields is None:
+                continue
+            if type(fields) is TIMESYNC:     # a request rides with an answer
+                if fields.tc1 == 0:
+                    self._timesync_asked.append(fields.ts1)
+            else:
+                self._messages.append(fields)
+            self.last_heard = time.monotonic()
+        self.stats.bad_datagrams += rx.refused - refused
+
+    def flush(self) -> None:
+        """(no delay line on a serial link)"""
+
+    def wait(self, until: float, inbound: bool = False) -> None:
+        remaining = until - time.monotonic()
+        if remaining > 0.0:
+            time.sleep(remaining)
+
+
+def _wait_for_heartbeat(link: _Link | _SerialLink) -> None:
     """Block until the first HEARTBEAT; give up if our parent process dies meanwhile."""
     parent = os.getppid()
     if not link.delayed:   # a delayed link's socket stays non-blocking: link.wait waits
-        link.sock.settimeout(1.0)
+        link.settimeout(1.0)
     while True:
         try:
             msg = link.receive()
@@ -851,8 +974,7 @@ def _wait_for_heartbeat(link: _Link) -> None:
                 link.wait(time.monotonic() + 1.0, inbound=True)
             continue
         if type(msg) is HEARTBEAT:
-            log.info("autopilot connected from %s:%d (system %d): clock started",
-                     *link.peer, link.peer_system)
+            log.info("autopilot connected %s: clock started", link.describe_peer())
             return
 
 
@@ -870,7 +992,9 @@ def serve(options: ServerOptions) -> int:
     -------
     int
         Process exit status: 0 after SIGTERM/SIGINT or the idle exit, 1 when the port
-        cannot be bound or the truth or stage-times file cannot be created.
+        cannot be bound (or the serial port opened) or the truth or stage-times file
+        cannot be created, 2 for a serial baud that cannot carry the stream
+        (`hilwire.budget`, checked before the port is opened).
     """
     vehicle = load_vehicle(options.config_dir / "vehicle.toml")
     battery = load_battery_config(options.config_dir / "vehicle.toml")
@@ -883,27 +1007,44 @@ def serve(options: ServerOptions) -> int:
     stats = Stats(link_faults=describe_link(options.link_loss, options.link_delay))
     model = (LinkModel(options.link_loss, options.link_delay, options.seed)
              if stats.link_faults else None)
-    try:   # one simulator per instance, held for the process's life (a test's --port: none)
-        _lock = acquire("sitl", options.instance) if options.port_override is None else None
+    if options.serial is not None:   # lockstep must keep up with real time at least
+        pace = max(1.0, options.speed or 1.0)
+        to_autopilot = budget.to_autopilot(sensors.profile.gps.rate_hz,
+                                           battery.rate_hz if battery else None, speed=pace)
+        problem = budget.baud_problem(options.serial.baud, to_autopilot,
+                                      budget.to_simulator(pace), pace)
+        if problem:
+            log.error("--link %s: %s", options.serial, problem)
+            return 2
+    try:   # one simulator per instance on its own UDP port, held for the process's life
+        _lock = (acquire("sitl", options.instance)
+                 if options.port_override is None and options.serial is None else None)
     except (InstanceLocked, OSError) as e:
         log.error("%s", e)
         return 1
+    if options.serial is None and not is_loopback(resolve(options.bind)):
+        log.warning("warning: udp %s:%d is beyond this machine's loopback (--allow-remote): "
+                    "the simulator link is never signed, whoever reaches it first takes the "
+                    "autopilot's place", options.bind, options.port)
     try:
-        link = _Link(options.port, stats, model)
+        link = (_SerialLink(options.serial, stats) if options.serial is not None
+                else _Link(options.bind, options.port, stats, model))
     except OSError as e:
-        log.error("cannot bind udp 127.0.0.1:%d: %s", options.port, e.strerror or e)
+        log.error("cannot %s: %s", f"open {options.serial}" if options.serial else
+                  f"bind udp {options.bind}:{options.port}", e.strerror or e)
         return 1
+    sim.truth_on_link = link.carries_truth
     try:
         truth = TruthWriter(options.truth) if options.truth is not None else None
     except OSError as e:
-        link.sock.close()
+        link.close()
         log.error("cannot write the truth file %s: %s", options.truth, e.strerror or e)
         return 1
     try:   # opened now, so that a bad path fails before the flight, not after it
         times_file = (open(options.stage_times, "w") if options.stage_times is not None
                       else None)
     except OSError as e:
-        link.sock.close()
+        link.close()
         if truth is not None:
             truth.close()
         log.error("cannot write the stage-times file %s: %s", options.stage_times,
@@ -915,9 +1056,10 @@ def serve(options: ServerOptions) -> int:
     hold = options.hold_disarmed_after_s
     if hold is not None:
         mode += f", hold while disarmed from {hold:g} s"
-    log.info("udp 127.0.0.1:%d, %s, sensors %s, seed %d%s; waiting for the autopilot's "
-             "HEARTBEAT", options.port, mode, options.sensors, options.seed,
-             f", truth {options.truth}" if truth else "")
+    log.info("%s, %s, sensors %s, seed %d%s; waiting for the autopilot's HEARTBEAT",
+             f"udp {options.bind}:{options.port}" if options.serial is None
+             else f"{options.serial} (no ground truth on it)", mode, options.sensors,
+             options.seed, f", truth {options.truth}" if truth else "")
     if world:
         log.info("%s", world.describe())
     if sim.faults or stats.link_faults:
@@ -948,7 +1090,7 @@ def serve(options: ServerOptions) -> int:
             if stats.frames == sim.frame + 1:  # a signal may come between send and write
                 sim.write_truth(truth)
             truth.close()
-        link.sock.close()
+        link.close()
         summary = times.summary("sitl", options.mode)
         # the exit line's wall time (time.monotonic): from the clock start to the last
         # frame sent, measured apart from the stages
@@ -958,6 +1100,10 @@ def serve(options: ServerOptions) -> int:
                 json.dump(summary, times_file, indent=1)
                 times_file.write("\n")
     log.info("exit (%s): %s", reason, stats.summary(sim.time_usec / 1e6, sim.battery_reading()))
+    if options.serial is not None and (link.port.writes_dropped or link.port.failure):
+        log.warning("%s: %d writes dropped (the line took nothing for %g s)%s",
+                    options.serial, link.port.writes_dropped, WRITE_TIMEOUT_S,
+                    f"; the port failed: {link.port.failure}" if link.port.failure else "")
     if times.frames:
         log.info("stage medians: %s us; dynamics + sensors + encode %.1f us a frame",
                  ", ".join(f"{name} {v['median_us']:.1f}"
@@ -980,9 +1126,9 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
     perf = time.perf_counter
     clock = time.perf_counter_ns
     add_times = times.add
-    receive, sock = link.receive, link.sock
+    receive, settimeout = link.receive, link.settimeout
     resend_after = RESEND_TIMEOUT_S
-    sock.settimeout(resend_after)
+    settimeout(resend_after)
     mark = perf()  # when the last datagram came in (the answer that led to this frame)
     held_since = None  # wall time the clock was held on the current frame, else None
     was_armed = False  # whether an armed answer was ever applied (for the log lines)
@@ -1038,7 +1184,7 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
                 resend(held_since is None)
                 deadline = now + resend_after
                 if shortened:
-                    sock.settimeout(resend_after)
+                    settimeout(resend_after)
                     shortened = False
                 mark = perf()
                 continue
@@ -1058,16 +1204,20 @@ def _lockstep(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
                                      "(--hold-disarmed-after)", t_us / 1e6)
                 else:
                     stats.stale += 1
+                    # Its command is never applied: a TIMESYNC request with it is not
+                    # answered (stamped with this frame's time it would say one frame of
+                    # delay, and the autopilot would redesign its law in lockstep)
+                    link.forget_timesync()
             # Not an answer that steps (rare, but every answer while held): keep this
             # frame's resend deadline.
             now = time.monotonic()
             if now >= deadline:
                 resend(held_since is None)
                 deadline = now + resend_after
-            sock.settimeout(deadline - now)
+            settimeout(deadline - now)
             shortened = True
         if shortened:
-            sock.settimeout(resend_after)
+            settimeout(resend_after)
         if held_since is not None:
             now = time.monotonic()
             stats.held_s += now - held_since
@@ -1104,7 +1254,7 @@ def _realtime(sim: Simulation, link: _Link, truth: TruthWriter | None, stats: St
     perf = time.perf_counter
     clock = time.perf_counter_ns
     add_times = times.add
-    link.sock.setblocking(False)  # drained, never waited on: time.sleep paces (~50 us)
+    link.setblocking(False)  # drained, never waited on: time.sleep paces (~50 us)
     next_t = time.monotonic()
     last_command = next_t
     commanded = False  # whether commands are arriving (for the cut/resume messages)

@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 import hilwire.codec as codec
 from hilwire import (BATTERY_STATUS, HEARTBEAT, HIL_ACTUATOR_CONTROLS, HIL_GPS, HIL_SENSOR,
                      HIL_STATE_QUATERNION, TIMESYNC, Decoder, Encoder)
+from hilwire.stream import StreamDecoder
 
 # message id -> (pymavlink class, Encoder method)
 MESSAGES = {
@@ -408,3 +409,115 @@ def test_mavlink1_and_junk_are_refused_without_raising():
         # the seed is fixed) and nothing raises
         assert all(fields is None for _, fields in dec.parse(data))
     assert dec.refused + dec.skipped >= len(junk)
+
+
+# ---------------------------------------------------------------- a byte stream
+
+def _stream_of_frames(count: int = 30) -> tuple[bytes, list[int]]:
+    """`count` simulator frames as a serial line carries them (GPS and battery in one
+    in five, then HIL_SENSOR), concatenated; and the message ids in order."""
+    enc = Encoder(1, 51)
+    rng = random.Random(21)
+    data, ids = b"", []
+    for k in range(count):
+        frame = [HIL_GPS, BATTERY_STATUS, HIL_SENSOR] if k % 5 == 0 else [HIL_SENSOR]
+        for mid in frame:
+            data += getattr(enc, MESSAGES[mid][1])(*random_fields(MESSAGES[mid][0], rng, 0.3))
+            ids.append(mid)
+    return data, ids
+
+
+def _feed(dec: StreamDecoder, data: bytes, sizes) -> list:
+    """`data` fed in chunks of the given sizes (cycled), all the packets that came out."""
+    out, offset = [], 0
+    for n in sizes:
+        if offset >= len(data):
+            break
+        out += dec.feed(data[offset:offset + n])
+        offset += n
+    while offset < len(data):
+        out += dec.feed(data[offset:offset + sizes[-1]])
+        offset += sizes[-1]
+    return out
+
+
+@pytest.mark.parametrize("chunking", ["bytes", "random", "whole"])
+def test_a_stream_cut_anywhere_gives_the_datagrams_packets(chunking):
+    # GIVEN frames as one stream, and the same bytes parsed as one datagram
+    data, ids = _stream_of_frames()
+    whole = Decoder().parse(data)
+    rng = random.Random(3)
+    sizes = {"bytes": [1], "random": [rng.randint(1, 200) for _ in range(400)],
+             "whole": [len(data)]}[chunking]
+    # WHEN the stream comes in chunks cut anywhere (a packet split over reads, several
+    # in one read)
+    dec = StreamDecoder()
+    got = _feed(dec, data, sizes)
+    # THEN every packet comes out once, in order, with the datagram's fields; nothing is
+    # refused and nothing is left over
+    assert [mid for mid, _ in got] == ids
+    assert repr(got) == repr(whole)                  # repr: NaN == NaN
+    assert dec.refused == 0 and dec.pending_bytes == 0
+
+
+def test_a_partial_packet_waits_for_its_last_byte():
+    # GIVEN one HIL_SENSOR packet, all but its last byte fed
+    packet = _sensor_packet()
+    dec = StreamDecoder()
+    # WHEN fed THEN nothing comes out and the bytes are kept, not counted as malformed
+    assert dec.feed(packet[:-1]) == [] and dec.pending_bytes == len(packet) - 1
+    assert dec.malformed == 0
+    # WHEN the last byte comes THEN the packet does
+    assert [mid for mid, _ in dec.feed(packet[-1:])] == [HIL_SENSOR]
+    assert dec.pending_bytes == 0
+
+
+def test_noise_on_the_line_is_skipped_to_the_next_packet_and_counted_once():
+    # GIVEN noise (no 0xFD in it) before, between and after packets: a port opened in
+    # the middle of a packet, a glitch on the line
+    packet = _sensor_packet()
+    rng = random.Random(8)
+    noise = [bytes(b for b in rng.randbytes(n) if b != 0xFD) for n in (40, 7, 300)]
+    stream = noise[0] + packet + packet + noise[1] + packet + noise[2]
+    for sizes in ([1], [13], [len(stream)]):
+        dec = StreamDecoder()
+        # WHEN fed, in any chunks
+        got = _feed(dec, stream, sizes)
+        # THEN the three packets come out and each run of noise is counted once
+        assert [mid for mid, _ in got] == [HIL_SENSOR] * 3, sizes
+        assert dec.malformed == 3 and dec.bad_crc == 0, sizes
+        assert dec.pending_bytes == 0
+
+
+def test_a_corrupted_packet_costs_at_most_the_next_one():
+    # GIVEN ten packets, one of them with a byte changed (each byte in turn: its
+    # length, its flags, its payload, its checksum)
+    packet = _sensor_packet()
+    for pos in range(1, len(packet)):
+        bad = bytearray(packet)
+        bad[pos] ^= 0x40
+        stream = packet * 4 + bytes(bad) + packet * 5
+        dec = StreamDecoder()
+        # WHEN fed in 16-byte chunks
+        got = _feed(dec, stream, [16])
+        # THEN nothing raises, the corrupted packet never decodes, and the framing is
+        # found again: a wrong length skips at most into the next packet (the MAVLink C
+        # parser's way: a refused packet is skipped by its length)
+        decoded = [mid for mid, fields in got if fields is not None]
+        assert decoded == [HIL_SENSOR] * len(decoded)
+        assert 8 <= len(decoded) <= 9, (pos, len(decoded))
+        assert dec.refused + dec.skipped >= 1, pos
+        # AND the next packets after it all decode (no lasting loss of framing)
+        assert [mid for mid, _ in dec.feed(packet * 3)][-3:] == [HIL_SENSOR] * 3, pos
+
+
+def test_a_signed_packet_in_a_stream_is_refused_and_skipped_with_its_signature():
+    values = random_fields(mavlink.MAVLink_hil_sensor_message, random.Random(4), 0.0)
+    signed = pymavlink_packet(mavlink.MAVLink_hil_sensor_message, values, signed=True)
+    plain = _sensor_packet()
+    dec = StreamDecoder()
+    # WHEN a signed packet and an unsigned one come split over reads
+    stream = signed + plain
+    got = dec.feed(stream[:30]) + dec.feed(stream[30:])
+    # THEN the signed one is counted and the next one decoded
+    assert [mid for mid, _ in got] == [HIL_SENSOR] and dec.signed == 1

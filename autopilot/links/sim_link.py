@@ -1,11 +1,17 @@
 # sim_link.py - the simulator link: PX4's HIL messages in, HIL_ACTUATOR_CONTROLS out
-"""UDP link to a simulator that speaks PX4's simulator MAVLink API.
+"""The link to a simulator that speaks PX4's simulator MAVLink API: UDP, or a serial port.
 
 The boundary: HIL_SENSOR, HIL_GPS and BATTERY_STATUS become ImuSample, MagSample,
 BaroSample, GpsFix and BatterySample in the paper's frames (body FLU, world ENU) here
 and nowhere else. HIL_GPS and BATTERY_STATUS come before the HIL_SENSOR that closes
 their frame and are attached to it. Datagrams that do not decode are dropped and
 counted. HIL_STATE_QUATERNION (ground truth) is ignored.
+
+``open_sim_link`` opens what ``--sim`` names: ``udp:HOST:PORT`` (`SimLink`: one datagram
+a frame; it binds the loopback address for a simulator on loopback, else only where
+``--sim-bind`` says, and beyond loopback only with ``--allow-remote``) or
+``serial:DEVICE:BAUD`` (`SerialSimLink`: a byte stream, PX4's HITL; a baud that cannot
+carry the stream, ``hilwire.budget``, is refused before the port is opened).
 
 Every ``TIMESYNC_EVERY`` answers carry a TIMESYNC request stamped with the answered
 frame's time; the simulator answers with the simulated time from which that answer's
@@ -14,24 +20,32 @@ the controller must expect (0 in lockstep).
 """
 from __future__ import annotations
 
+import errno
 import math
 import socket
+import sys
 import time
 from collections import deque
 
-from autopilot.links.mavlink import AUTOPILOT_COMPONENT_ID, LOOPBACK_HOSTS, mavlink
+from autopilot.links.mavlink import (AUTOPILOT_COMPONENT_ID, LOOPBACK, LinkRefused,
+                                     LinkUnavailable, mavlink)
 from autopilot.messages import (BaroSample, BatterySample, GpsFix, ImuSample, MagSample,
                                  SensorFrame)
 from autopilot.vehicle.frames import frd_to_flu, ned_to_enu
-from hilwire import BATTERY_STATUS, HIL_GPS, HIL_SENSOR, TIMESYNC, Decoder, Encoder
+from hilwire import BATTERY_STATUS, HIL_GPS, HIL_SENSOR, TIMESYNC, Decoder, Encoder, budget
+from hilwire.budget import TIMESYNC_EVERY
+from hilwire.hosts import is_loopback, resolve
+from hilwire.serial_port import (WRITE_TIMEOUT_S, SerialPort, SerialSpec, is_serial_url,
+                                 parse_serial_url)
+from hilwire.stream import StreamDecoder
 
-__all__ = ["SimDecoder", "SimLink", "parse_sim_url", "battery_voltage_v"]
+__all__ = ["SimDecoder", "SimLink", "SerialSimLink", "open_sim_link", "parse_sim_url",
+           "battery_voltage_v", "TIMESYNC_EVERY"]
 
 _ACCEL_BITS = 0x7
 _MAG_BITS = 0x1C0
 _BARO_BITS = 0x200 | 0x800  # abs_pressure and pressure_alt
 _UINT16_MAX = 65535
-TIMESYNC_EVERY = 10           # answers per TIMESYNC request (25 Hz at 250 Hz)
 MAX_LOOP_DELAY_S = 1.0        # a longer measured delay is no link's: ignored
 
 
@@ -41,7 +55,8 @@ def parse_sim_url(url: str) -> tuple[str, int]:
     if parts[0] in ("udp", "udpout"):
         parts = parts[1:]
     if len(parts) != 2 or not parts[1].isdigit():
-        raise ValueError(f"simulator URL must look like udp:HOST:PORT, got {url!r}")
+        raise ValueError(f"simulator URL must look like udp:HOST:PORT or "
+                         f"serial:DEVICE:BAUD, got {url!r}")
     return parts[0], int(parts[1])
 
 
@@ -114,33 +129,25 @@ def _sensor_check(m, bits: int) -> int:
     return 0
 
 
-class SimLink:
-    """Receive sensor frames from, and send rotor commands to, the simulator."""
+class _HilLink:
+    """What the simulator link is over any transport: our HEARTBEAT and answers packed
+    with one sequence, the frames decoded; ``send_datagram`` and ``receive`` are the
+    transport's."""
 
-    def __init__(self, url: str, system_id: int):
-        host, port = parse_sim_url(url)
-        # Resolved once: only datagrams from this address are the simulator's.
-        self.address = (socket.gethostbyname(host), port)
-        self.foreign = 0          # datagrams from any other sender, dropped unread
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1" if self.address[0] in LOOPBACK_HOSTS else "0.0.0.0", 0))
+    foreign = 0               # (a serial line has no other sender)
+
+    def __init__(self, system_id: int, stream: bool):
         self.wire = Encoder(system_id, AUTOPILOT_COMPONENT_ID)
-        self.decoder = SimDecoder()
+        self.decoder = SimDecoder(stream=stream)
         self._answers = 0
+        # tap(data, outgoing): called with every datagram (serial: every chunk read or
+        # written) to and from the simulator, as on the wire (the onboard log); None: off
+        self.tap = None
 
     @property
     def malformed(self) -> int:
         """Datagrams (or their tails) that did not decode."""
         return self.decoder.malformed
-
-    def close(self) -> None:
-        self.sock.close()
-
-    def send_datagram(self, datagram: bytes) -> None:
-        try:
-            self.sock.sendto(datagram, self.address)
-        except OSError:
-            pass  # the simulator is not up yet (ICMP refused); lockstep resends
 
     def send_heartbeat(self) -> None:
         self.send_datagram(self.wire.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
@@ -148,19 +155,57 @@ class SimLink:
 
     def actuators(self, time_usec: int, commands, armed: bool) -> bytes:
         """The datagram answering frame `time_usec`: rotor commands in [0, 1] (and, every
-        TIMESYNC_EVERY answers, a TIMESYNC request stamped with the frame's time)."""
+        TIMESYNC_EVERY answers, before them a TIMESYNC request stamped with the frame's
+        time: over a byte stream the request is then in when the command it rides with
+        is, never a read later, where the simulator would stamp it a frame late)."""
         wire = self.wire
-        answer = wire.hil_actuator_controls(
-            time_usec, commands, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
+        mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         self._answers += 1
         if self._answers % TIMESYNC_EVERY:
-            return answer
+            return wire.hil_actuator_controls(time_usec, commands, mode, 0)
         ts1 = time_usec * 1000
         self.decoder.expect_timesync(ts1)
-        return answer + wire.timesync(0, ts1)
+        request = wire.timesync(0, ts1)
+        return request + wire.hil_actuator_controls(time_usec, commands, mode, 0)
 
     def send_actuators(self, time_usec: int, commands, armed: bool) -> None:
         self.send_datagram(self.actuators(time_usec, commands, armed))
+
+
+class SimLink(_HilLink):
+    """Receive sensor frames from, and send rotor commands to, the simulator over UDP.
+
+    `bind` is the local address [host]; None: the loopback address when the simulator is
+    on loopback, and a refusal otherwise (bind only where told). A local address beyond
+    loopback needs `allow_remote`: the simulator link is never signed.
+    """
+
+    def __init__(self, url: str, system_id: int, bind: str | None = None,
+                 allow_remote: bool = False):
+        host, port = parse_sim_url(url)
+        # Resolved once: only datagrams from this address are the simulator's.
+        self.address = (resolve(host), port)
+        self.local_host = _local_host(self.address[0], bind, allow_remote)
+        super().__init__(system_id, stream=False)
+        self.foreign = 0          # datagrams from any other sender, dropped unread
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((self.local_host, 0))
+        except OSError as e:
+            self.sock.close()
+            raise LinkUnavailable(e.errno, f"cannot bind udp {self.local_host} for the "
+                                           f"simulator link: {e.strerror or e}") from None
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send_datagram(self, datagram: bytes) -> None:
+        if self.tap is not None:
+            self.tap(datagram, True)
+        try:
+            self.sock.sendto(datagram, self.address)
+        except OSError:
+            pass  # the simulator is not up yet (ICMP refused); lockstep resends
 
     def receive(self, timeout_s: float) -> list[SensorFrame]:
         """Frames that arrived; waits up to `timeout_s` for the first datagram."""
@@ -174,6 +219,8 @@ class SimLink:
         sock.setblocking(False)
         while True:
             if sender == simulator:
+                if self.tap is not None:
+                    self.tap(data, False)
                 frame = self.decoder.decode(data, time.perf_counter_ns())
                 if frame is not None:
                     frames.append(frame)
@@ -185,14 +232,98 @@ class SimLink:
                 return frames
 
 
+class SerialSimLink(_HilLink):
+    """The simulator link over a serial port (PX4's HITL shape): one byte stream, so a
+    frame may be split over reads and several may come in one; the decoder keeps a
+    partial packet for the next read. Nobody else is on the wire (no foreign senders)."""
+
+    def __init__(self, spec: SerialSpec, system_id: int):
+        super().__init__(system_id, stream=True)
+        try:
+            self.port = SerialPort(spec)
+        except OSError as e:
+            raise LinkUnavailable(e.errno or errno.EIO, f"cannot open {spec} for the "
+                                  f"simulator link: {e.strerror or e}") from None
+        self._failure_said = False
+
+    def close(self) -> None:
+        if self.port.writes_dropped:
+            print(f"autopilot: simulator link {self.port.spec}: {self.port.writes_dropped} "
+                  f"writes dropped (the line took nothing for "
+                  f"{WRITE_TIMEOUT_S:g} s)", file=sys.stderr)
+        self.port.close()
+
+    def send_datagram(self, datagram: bytes) -> None:
+        if self.tap is not None:
+            self.tap(datagram, True)
+        self.port.write(datagram)
+
+    def receive(self, timeout_s: float) -> list[SensorFrame]:
+        """Frames completed within `timeout_s` (as soon as one is, with what else has
+        arrived by then)."""
+        frames = []
+        port, decode = self.port, self.decoder.decode_stream
+        deadline = time.monotonic() + timeout_s
+        wait = timeout_s
+        while port.wait(wait):
+            chunk = port.read()
+            if chunk:
+                if self.tap is not None:
+                    self.tap(chunk, False)
+                decode(chunk, time.perf_counter_ns(), frames)
+            wait = 0.0 if frames else max(0.0, deadline - time.monotonic())
+        if port.failure is not None and not self._failure_said:
+            self._failure_said = True
+            print(f"autopilot: simulator link {port.spec}: {port.failure}", file=sys.stderr)
+        return frames
+
+
+def _local_host(simulator: str, bind: str | None, allow_remote: bool) -> str:
+    """The address the simulator link binds: `bind`, else loopback for a simulator on
+    loopback. LinkRefused for a simulator elsewhere without `bind`, and for a `bind`
+    beyond loopback without `allow_remote`."""
+    if bind is None:
+        if not is_loopback(simulator):
+            raise LinkRefused(
+                f"the simulator ({simulator}) is not on this machine: give --sim-bind "
+                f"ADDRESS, the address of this machine it reaches (and --allow-remote)")
+        return LOOPBACK
+    local = resolve(bind)
+    if not (is_loopback(local) or allow_remote):
+        raise LinkRefused(
+            f"--sim-bind {bind}: {local} is not a loopback address, and the simulator link "
+            f"is never signed: anyone who reaches it could send the vehicle sensor frames; "
+            f"add --allow-remote to bind it anyway")
+    return local
+
+
+def open_sim_link(url: str, system_id: int, bind: str | None = None,
+                  allow_remote: bool = False) -> SimLink | SerialSimLink:
+    """The simulator link `url` names: udp:HOST:PORT (`bind`, `allow_remote`: see
+    `SimLink`) or serial:DEVICE:BAUD. LinkRefused for a baud that cannot carry the HIL
+    stream (`hilwire.budget`, checked before the port is opened) or an address refused;
+    LinkUnavailable when the port cannot be opened or bound."""
+    if not is_serial_url(url):
+        return SimLink(url, system_id, bind, allow_remote)
+    spec = parse_serial_url(url)
+    if bind is not None:
+        raise LinkRefused(f"--sim-bind is for a UDP simulator link, not {url}")
+    problem = budget.baud_problem(spec.baud, budget.to_autopilot(), budget.to_simulator())
+    if problem:
+        raise LinkRefused(f"--sim {url}: {problem}")
+    return SerialSimLink(spec, system_id)
+
+
 class SimDecoder:
     """HIL datagrams -> SensorFrame, no I/O: what SimLink reads, and what an in-process
     harness feeds the estimator with. Framing, checksums and fields are hilwire's (the
     simulator packs with the same codec); ground truth (HIL_STATE_QUATERNION) and any
-    other message are skipped by their header, unchecked and undecoded."""
+    other message are skipped by their header, unchecked and undecoded. `stream`: a
+    byte stream's chunks come in (``decode_stream``), a partial packet kept between them."""
 
-    def __init__(self):
-        self.wire = Decoder(accept=(HIL_SENSOR, HIL_GPS, BATTERY_STATUS, TIMESYNC))
+    def __init__(self, stream: bool = False):
+        self.wire = (StreamDecoder if stream else Decoder)(
+            accept=(HIL_SENSOR, HIL_GPS, BATTERY_STATUS, TIMESYNC))
         self.non_finite = 0     # sensor frames refused for a NaN or infinite value
         self.implausible = 0    # sensor frames or fixes refused for a value beyond its
                                 # sensor's range (a latitude beyond 90 deg, 1e38 m/s^2)
@@ -208,10 +339,21 @@ class SimDecoder:
 
     def decode(self, data: bytes, received_ns: int = 0) -> SensorFrame | None:
         """The frame a datagram closes, if any (a datagram may hold several messages)."""
+        return self._take(self.wire.parse(data), received_ns, None)
+
+    def decode_stream(self, chunk: bytes, received_ns: int, frames: list) -> None:
+        """Every frame a chunk of the stream closes, appended to `frames` (stream=True)."""
+        self._take(self.wire.feed(chunk), received_ns, frames)
+
+    def _take(self, packets, received_ns: int, frames: list | None) -> SensorFrame | None:
+        """The packets' messages in order; the last frame closed (each one appended to
+        `frames` unless None)."""
         frame = None
-        for mid, m in self.wire.parse(data):
+        for mid, m in packets:
             if mid == HIL_SENSOR:
                 frame = self._frame(m, received_ns)
+                if frames is not None:
+                    frames.append(frame)
             elif mid == HIL_GPS:
                 if abs(m.lat) <= 900_000_000 and abs(m.lon) <= 1_800_000_000:
                     self._pending_gps = _gps(m, m.time_usec * 1e-6)
