@@ -10,8 +10,9 @@
 With --spawn (the default) the script starts the simulator and the autopilot itself
 (``python -m sitl --sensors S --seed N --truth OUT/truth.csv --stage-times
 OUT/sitl_stages.json --hold-disarmed-after 3`` and ``python -m autopilot --params
-OUT/params.txt --stage-times OUT/autopilot_stages.json``, their output in OUT/sitl.log
-and OUT/autopilot.log) and always stops them again. The simulator's clock stands still from 3 s simulated on
+OUT/params.txt --stage-times OUT/autopilot_stages.json --log OUT/onboard``, their output in
+OUT/sitl.log and OUT/autopilot.log, the autopilot's own tlog of every link in OUT/onboard/,
+beside the script's flight.tlog) and always stops them again. The simulator's clock stands still from 3 s simulated on
 while the vehicle is disarmed (``--hold-disarmed-after T`` changes T, ``--no-hold``
 runs the clock freely): the script sets the flight up while it stands, so that its
 commands take effect on that frame and not on whatever frame the wall clock gives them,
@@ -75,7 +76,7 @@ from gcs_scripts.upload_mission import (MissionUploadError, load_mission,  # noq
                                         rows_to_upload, upload_mission)
 from sitl.server import FRAME_US, hold_frame_usec  # noqa: E402
 
-__all__ = ["CLIMB_PER_LAP_M", "STAGE_TIMES", "PreparedMission", "prepare_circle_mission", "circle_spec",
+__all__ = ["CLIMB_PER_LAP_M", "STAGE_TIMES", "ONBOARD_LOG", "PreparedMission", "prepare_circle_mission", "circle_spec",
            "FlightRecorder", "child_commands", "read_configs", "stopped", "parse_args", "main"]
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
@@ -83,6 +84,8 @@ CONFIG_DIR = PROJECT_DIR / "config"
 DEFAULT_MISSION = CONFIG_DIR / "missions" / "circle.waypoints"
 #: --spawn: where each child writes its stage times (in OUT) when it exits.
 STAGE_TIMES = {"sitl": "sitl_stages.json", "autopilot": "autopilot_stages.json"}
+#: --spawn: the autopilot's onboard log (python -m autopilot --log), a folder in OUT.
+ONBOARD_LOG = "onboard"
 #: The paper's climb, P_z = 0.001 t, over one 20 s lap [m].
 CLIMB_PER_LAP_M = 0.001 * 20.0
 ARM_RETRY_S = 15.0        # keep retrying a temporarily refused arm this long (wall)
@@ -461,7 +464,7 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
             ("autopilot", [sys.executable, "-m", "autopilot", *common,
                            "--params", str(args.out / "params.txt"),
                            "--stage-times", str(args.out / STAGE_TIMES["autopilot"]),
-                           *args.autopilot_args])]
+                           "--log", str(args.out / ONBOARD_LOG), *args.autopilot_args])]
 
 
 def ports_in_use(instance: int) -> list[int]:
@@ -502,7 +505,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m gcs_scripts.fly_circle",
         description="Fly the paper's circle mission through the autopilot's GCS link and "
-                    "write report.json, flight.tlog, truth.csv and tracking.png.")
+                    "write report.json, flight.tlog, truth.csv and tracking.png (with "
+                    "--spawn also onboard/, the autopilot's own log).")
     how = p.add_mutually_exclusive_group()
     how.add_argument("--connect", metavar="URL",
                      help=f"fly an autopilot that is already running (pymavlink connection "
@@ -676,7 +680,8 @@ def main(argv: Sequence[str] | None = None,
     print()
     print(rpt.format_table(report))
     print(f"\nwritten to {out}/: report.json, flight.tlog"
-          + (", truth.csv" if args.spawn else "") + (", tracking.png" if len(analysis.time_s) else ""))
+          + (", truth.csv" if args.spawn else "") + (", tracking.png" if len(analysis.time_s) else "")
+          + (f", {ONBOARD_LOG}/ (the autopilot's log)" if (out / ONBOARD_LOG).is_dir() else ""))
     if failure:
         print(failure, file=sys.stderr)
         return 1

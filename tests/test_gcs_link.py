@@ -138,3 +138,43 @@ def test_a_stream_link_keeps_a_frame_split_across_reads():
         if conn is not None:
             conn.close()
         server.close()
+
+
+def test_a_serial_line_nobody_reads_never_blocks_the_flush():
+    # GIVEN a ground-station link on a serial line (a pseudo-terminal) whose far end reads
+    # nothing: a radio out of range, a full line
+    import os
+    import threading
+    far, near = os.openpty()
+    try:
+        links = GcsLinks([f"serial:{os.ttyname(near)}:57600"], 1)
+        hb = links.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0,
+                                        M.MAV_STATE_ACTIVE)
+        # WHEN far more is sent than the line and its queue hold (5000 HEARTBEATs, 105 kB)
+        done = threading.Event()
+
+        def flood():
+            for _ in range(5000):
+                links.send(hb)
+                links.flush()
+            done.set()
+        threading.Thread(target=flood, daemon=True).start()
+        # THEN every flush returns (a blocking write would hang here for good) ...
+        assert done.wait(60.0), "flush blocked on the full serial line"
+        # ... what did not fit was dropped whole and counted, and the far end, reading
+        # now, gets whole HEARTBEATs only, never a packet cut short
+        assert links.tx_dropped > 0
+        os.set_blocking(far, False)
+        got = bytearray()
+        while True:
+            try:
+                got += os.read(far, 65536)
+            except BlockingIOError:
+                break
+        parser = M.MAVLink(None)
+        messages = parser.parse_buffer(bytes(got)) or []
+        assert messages and all(m.get_type() == "HEARTBEAT" for m in messages)
+        assert len(got) == 21 * len(messages)
+        links.close()
+    finally:
+        os.close(far)

@@ -210,7 +210,8 @@ def test_spawned_children_get_the_documented_command_lines(tmp_path):
                     "--stage-times", str(tmp_path / "sitl_stages.json"),
                     "--hold-disarmed-after", "3"]
     assert ap == [sys.executable, "-m", "autopilot", "--params", str(tmp_path / "params.txt"),
-                  "--stage-times", str(tmp_path / "autopilot_stages.json")]
+                  "--stage-times", str(tmp_path / "autopilot_stages.json"),
+                  "--log", str(tmp_path / "onboard")]
 
 
 def _free_instance() -> int:
@@ -227,7 +228,8 @@ def test_instance_n_is_passed_to_both_children(tmp_path):
     assert sitl[sitl.index("--instance") + 1] == "2"
     assert ap == [sys.executable, "-m", "autopilot", "--instance", "2",
                   "--params", str(tmp_path / "params.txt"),
-                  "--stage-times", str(tmp_path / "autopilot_stages.json")]
+                  "--stage-times", str(tmp_path / "autopilot_stages.json"),
+                  "--log", str(tmp_path / "onboard")]
 
 
 def test_a_taken_simulator_port_stops_the_flight_before_it_starts(tmp_path, capsys):

@@ -24,16 +24,30 @@ replayed on another link is as old there as on its own. What the parser refuses 
 out as BAD_DATA "Invalid signature" and is counted apart from malformed input:
 ``unsigned_refused``, ``bad_signatures`` (wrong key or altered), ``replayed`` (a
 timestamp not newer than its stream's last one, or a new stream over a minute behind).
+
+The onboard log (``log``, ``autopilot.onboard_log``): when set, every packet written to a
+link and every one taken from it (BAD_DATA, refused input, is not a packet) is handed to
+``log(link index, packets, sent)``; a udpin link that has heard no client yet writes
+nothing, so nothing is logged as sent on it.
 """
 from __future__ import annotations
+
+import os
+import select
+from typing import Callable
 
 from autopilot.links import signing
 from autopilot.links.mavlink import encoder, mavlink, mavutil, open_connection
 
-__all__ = ["GcsLinks", "default_gcs_urls", "MAX_DATAGRAM_BYTES"]
+__all__ = ["GcsLinks", "default_gcs_urls", "MAX_DATAGRAM_BYTES", "SERIAL_TX_QUEUE_BYTES"]
 
 #: Below the usual 1500-byte Ethernet MTU, so a real network never fragments them.
 MAX_DATAGRAM_BYTES = 1400
+#: A serial link's bytes waiting for the line, beyond what the kernel took: a write that
+#: would pass this is dropped whole and counted (``tx_dropped``), as PX4 drops a message
+#: its UART has no room for. pymavlink's serial write blocks until the line takes it all,
+#: and a slow radio then held up the frame loop. 4096 bytes: 0.7 s at 57 600 baud.
+SERIAL_TX_QUEUE_BYTES = 4096
 
 
 def default_gcs_urls(instance: int) -> list[str]:
@@ -55,6 +69,10 @@ class GcsLinks:
             self.close()
             raise
         self.malformed = 0
+        self.tx_dropped = 0            # writes a serial line had no room for
+        # serial links' bytes not yet taken by the line (written without blocking)
+        self._tx = {link: bytearray() for link in self.links
+                    if isinstance(link, mavutil.mavserial)}
         self.unsigned_refused = 0      # signing on: unsigned, and not allowed unsigned
         self.bad_signatures = 0        # signed, but not with our key (or altered)
         self.replayed = 0              # signed, but not newer than its stream's last
@@ -63,6 +81,8 @@ class GcsLinks:
         # (link id, system, component) -> newest timestamp taken, for every link
         self._streams: dict[tuple[int, int, int], int] = {}
         self._failed_check: str | None = None   # why the last signature check failed
+        # log(link index, packets, sent): the onboard log (None: off)
+        self.log: Callable[[int, list[bytes], bool], None] | None = None
         for link in self.links:
             _guard_stream_timestamps(link.mav, self)
         if signing_key is not None:
@@ -131,17 +151,58 @@ class GcsLinks:
         """Write what is queued, in the order it was packed, each run of packets for
         the same links in as few datagrams as fit."""
         outbox, self._outbox = self._outbox, []
+        tx = self._tx
         start = 0
         for i in range(1, len(outbox) + 1):
             if i < len(outbox) and outbox[i][0] is outbox[start][0]:
                 continue
             target = outbox[start][0]
-            for chunk in _chunks([packet for _, packet in outbox[start:i]]):
-                for link in (self.links if target is None else (target,)):
-                    link.write(chunk)
+            packets = [packet for _, packet in outbox[start:i]]
+            links = self.links if target is None else (target,)
+            for chunk in _chunks(packets):
+                for link in links:
+                    if link in tx:
+                        self._queue_serial(link, chunk)
+                    else:
+                        link.write(chunk)
+            if self.log is not None:
+                self._log_sent(links, packets)
             start = i
+        for link in tx:
+            self._drain_serial(link)
         if self.signing:
             self._sync_timestamps()   # for the packets packed from now on
+
+    def _queue_serial(self, link, chunk: bytes) -> None:
+        pending = self._tx[link]
+        if len(pending) + len(chunk) > SERIAL_TX_QUEUE_BYTES:
+            self.tx_dropped += 1      # whole: a packet cut short would spoil the next
+            return
+        pending += chunk
+
+    def _drain_serial(self, link) -> None:
+        """Write what the line takes now, without waiting (the rest stays queued)."""
+        pending = self._tx[link]
+        if not pending or link.portdead:
+            return
+        fd = link.port.fd
+        if not select.select((), (fd,), (), 0.0)[1]:
+            return
+        try:
+            written = os.write(fd, pending)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            link.portdead = True      # pymavlink's flag: it reopens the port on reads
+            pending.clear()
+            return
+        del pending[:written]
+
+    def _log_sent(self, links, packets: list[bytes]) -> None:
+        for link in links:
+            if isinstance(link, mavutil.mavudp) and link.udp_server and not link.clients:
+                continue        # pymavlink's udpin writes nowhere before a client is heard
+            self.log(self.links.index(link), packets, True)
 
     def discard_queued(self) -> None:
         """Drop what is queued and not yet written (``flush`` takes the queue before it
@@ -150,13 +211,13 @@ class GcsLinks:
 
     def poll(self):
         """Yield (link, message) for everything that has arrived, draining each link."""
-        for link in self.links:
+        for index, link in enumerate(self.links):
             if _is_datagram_link(link):
-                yield from self._poll_datagrams(link)
+                yield from self._poll_datagrams(index, link)
             else:
-                yield from self._poll_stream(link)
+                yield from self._poll_stream(index, link)
 
-    def _poll_stream(self, link):
+    def _poll_stream(self, index: int, link):
         """A byte stream (serial, TCP): a frame may span reads, so the parser keeps a
         partial frame for the bytes still to come."""
         while True:
@@ -166,9 +227,11 @@ class GcsLinks:
             if msg.get_type() == "BAD_DATA":
                 self._count_bad(msg)
                 continue
+            if self.log is not None:
+                self.log(index, [msg.get_msgbuf()], False)
             yield link, msg
 
-    def _poll_datagrams(self, link):
+    def _poll_datagrams(self, index: int, link):
         """A datagram link (UDP): a MAVLink frame never spans datagrams, so each one is
         parsed alone and what is left of it when it ends (junk, a truncated frame) is
         dropped and counted once. pymavlink's ``mavudp.recv_msg`` reads the next
@@ -197,6 +260,8 @@ class GcsLinks:
             if msg.get_type() == "BAD_DATA":
                 self._count_bad(msg)
                 continue
+            if self.log is not None:
+                self.log(index, [msg.get_msgbuf()], False)
             yield link, msg
 
     def _count_bad(self, msg) -> None:
