@@ -39,6 +39,7 @@ bench: $(RUN_STAMP)
 	$(PY) -m bench.bench_core --out runs/bench_core.json
 	$(PY) -m bench.bench_codec --out runs/bench_codec.json
 	$(PY) -m bench.bench_stack --out runs/bench_stack.json --core runs/bench_core.json
+	$(PY) -m bench.bench_footprint --out runs/bench_footprint.json
 
 reproduce: $(RUN_STAMP)
 	$(PY) -m experiments.reproduce_paper --out $(PAPER_OUT)
