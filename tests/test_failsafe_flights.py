@@ -247,11 +247,15 @@ def test_gps_loss_lands_where_it_is_on_the_barometer(tmp_path):
 
 
 @pytest.mark.parametrize("fault, text", [
-    ("motor:1:0", "Attitude failure"),          # the front rotor stops: it flips
+    # The front and left rotors stop: it flips. (The front one alone no longer flips it:
+    # the mixer gives up thrust for roll and pitch, and with a thrust-to-weight of 2 the
+    # left and right rotors hold it level and let it down, spinning in yaw.)
+    ("motor:1:0,motor:2:0", "Attitude failure"),
     ("imu-nan", "Estimator failed: no attitude, terminating"),
 ])
 def test_a_lost_vehicle_is_terminated_motors_off(tmp_path, fault, text):
-    with Stack(tmp_path, sim_args=["--fault", f"{fault}@{FAULT_AT_S:g}"]) as stack:
+    faults = [arg for spec in fault.split(",") for arg in ("--fault", f"{spec}@{FAULT_AT_S:g}")]
+    with Stack(tmp_path, sim_args=faults) as stack:
         gcs = stack.gcs
         since = circle_until_fault(stack)
         term = gcs.seen_or_wait("HEARTBEAT", since, 10.0, lambda m: m.type == M.MAV_TYPE_QUADROTOR

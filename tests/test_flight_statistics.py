@@ -25,41 +25,41 @@ REL = 1e-3
 
 # python -m experiments.seed_sweep --sensors rtk --seeds 0-11
 PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
- 'tracking_xyz_m': [0.03858, 0.0644, 0.03386, 0.05303, 0.02328, 0.04772, 0.03664, 0.03012,
-                    0.04485, 0.02708, 0.05533, 0.03543],
- 'tracking_xyz': {'mean': 0.04086,
-                  'std': 0.0124,
-                  'upper95': 0.04729,
-                  'p95': 0.05941,
-                  'max': 0.0644,
+ 'tracking_xyz_m': [0.03937, 0.06298, 0.03379, 0.05313, 0.02277, 0.04647, 0.03635, 0.02888,
+                    0.04263, 0.0271, 0.05612, 0.03509],
+ 'tracking_xyz': {'mean': 0.04039,
+                  'std': 0.01233,
+                  'upper95': 0.04678,
+                  'p95': 0.05921,
+                  'max': 0.06298,
                   'below_5cm': 9},
- 'tracking_mean_m': {'x': 0.01927, 'y': 0.02366, 'z': 0.02344, 'xyz': 0.04086},
- 'estimator_mean_m': {'x': 0.0186, 'y': 0.01711, 'z': 0.02219, 'xyz': 0.03525},
- 'estimator_upper95_m': {'x': 0.023, 'y': 0.01994, 'z': 0.02831, 'xyz': 0.04092},
- 'estimator_rms_m': {'x': 0.0203, 'y': 0.01789, 'z': 0.0249, 'xyz': 0.03677},
- 'estimator_rms_upper95_m': {'x': 0.02414, 'y': 0.02052, 'z': 0.03124, 'xyz': 0.04259},
- 'estimator_max_m': {'x': 0.03214, 'y': 0.02644, 'z': 0.04916, 'xyz': 0.06145},
+ 'tracking_mean_m': {'x': 0.01927, 'y': 0.02279, 'z': 0.02343, 'xyz': 0.04039},
+ 'estimator_mean_m': {'x': 0.0186, 'y': 0.01704, 'z': 0.02217, 'xyz': 0.03521},
+ 'estimator_upper95_m': {'x': 0.02298, 'y': 0.01987, 'z': 0.02829, 'xyz': 0.04086},
+ 'estimator_rms_m': {'x': 0.02028, 'y': 0.01782, 'z': 0.02489, 'xyz': 0.03672},
+ 'estimator_rms_upper95_m': {'x': 0.02411, 'y': 0.02046, 'z': 0.03123, 'xyz': 0.04253},
+ 'estimator_max_m': {'x': 0.03202, 'y': 0.02659, 'z': 0.04917, 'xyz': 0.06129},
  'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
- 'saturated_mean': 0.005015}
+ 'saturated_mean': 0.006779}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.5838, 1.885, 0.3726, 0.3581, 0.4122, 0.909],
- 'tracking_xyz': {'mean': 0.7535,
-                  'std': 0.5919,
+ 'tracking_xyz_m': [0.585, 1.885, 0.3707, 0.3592, 0.4111, 0.9067],
+ 'tracking_xyz': {'mean': 0.753,
+                  'std': 0.5918,
                   'upper95': 1.24,
-                  'p95': 1.641,
+                  'p95': 1.64,
                   'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4434, 'y': 0.3454, 'z': 0.4176, 'xyz': 0.7535},
- 'estimator_mean_m': {'x': 0.4092, 'y': 0.318, 'z': 0.4328, 'xyz': 0.724},
- 'estimator_upper95_m': {'x': 0.5853, 'y': 0.4771, 'z': 0.9021, 'xyz': 1.194},
- 'estimator_rms_m': {'x': 0.4535, 'y': 0.3637, 'z': 0.6771, 'xyz': 0.8924},
- 'estimator_rms_upper95_m': {'x': 0.5876, 'y': 0.5041, 'z': 1.139, 'xyz': 1.353},
- 'estimator_max_m': {'x': 0.6405, 'y': 0.6127, 'z': 1.594, 'xyz': 1.824},
+ 'tracking_mean_m': {'x': 0.4423, 'y': 0.3461, 'z': 0.4175, 'xyz': 0.753},
+ 'estimator_mean_m': {'x': 0.4086, 'y': 0.3177, 'z': 0.4329, 'xyz': 0.7233},
+ 'estimator_upper95_m': {'x': 0.5848, 'y': 0.4765, 'z': 0.902, 'xyz': 1.194},
+ 'estimator_rms_m': {'x': 0.453, 'y': 0.3633, 'z': 0.6771, 'xyz': 0.8919},
+ 'estimator_rms_upper95_m': {'x': 0.5871, 'y': 0.5036, 'z': 1.139, 'xyz': 1.353},
+ 'estimator_max_m': {'x': 0.6419, 'y': 0.6116, 'z': 1.594, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.0204}
+ 'saturated_mean': 0.0245}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
@@ -158,7 +158,7 @@ def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(fl
     # GIVEN the lap-2 xyz RMS of 12 rtk flights
     d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
     # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
-    # (measured 4.73 cm: 5 % headroom)
+    # (measured 4.68 cm: 7 % headroom)
     assert d["upper95"] < PAPER_CLAIM_M
     # AND its caveat: not every flight is (9 of 12 under 5 cm, the worst 6.5 cm: pinned)
     assert d["max"] > PAPER_CLAIM_M
