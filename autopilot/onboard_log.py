@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from autopilot.links.mavlink import mavlink
+from autopilot.parameters.store import fsync_folder
 from hilwire import crc16
 
 __all__ = ["LogConfig", "OnboardLog", "OnboardLogError", "Framer", "LogSet", "scan_sets",
@@ -257,11 +258,7 @@ class _Writer:
                     raise
                 sequence += 1
                 continue
-            dir_fd = os.open(self.folder, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
+            fsync_folder(self.folder)
             return sequence, start, fds
         raise FileExistsError(errno.EEXIST, f"no free sequence number up to {sequence}")
 

@@ -108,8 +108,11 @@ def test_a_delay_in_frames_is_rounded_to_the_frame():
         [0, 1, 1, 11, 0]
 
 
-def wait_design(adapt: DelayAdaptation):
-    for _ in range(2000):
+def wait_design(adapt: DelayAdaptation, timeout_s: float = 120.0):
+    # The worker's spawn and imports took 4-5 s on an idle machine: the deadline only
+    # catches a design that never comes, it does not time one
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
         got = adapt.poll()
         if got is not False:
             return got

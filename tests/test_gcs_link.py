@@ -151,6 +151,8 @@ def test_a_serial_line_nobody_reads_never_blocks_the_flush():
         hb = links.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0,
                                         M.MAV_STATE_ACTIVE)
         # WHEN far more is sent than the line and its queue hold (5000 HEARTBEATs, 105 kB)
+        logged = []                           # what the onboard log is told was sent
+        links.log = lambda index, packets, sent: logged.extend(packets)
         done = threading.Event()
 
         def flood():
@@ -164,6 +166,8 @@ def test_a_serial_line_nobody_reads_never_blocks_the_flush():
         # ... what did not fit was dropped whole and counted, and the far end, reading
         # now, gets whole HEARTBEATs only, never a packet cut short
         assert links.tx_dropped > 0
+        # AND a dropped one is not logged as sent: each HEARTBEAT is one or the other
+        assert len(logged) + links.tx_dropped == 5000
         os.set_blocking(far, False)
         got = bytearray()
         while True:

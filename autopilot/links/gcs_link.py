@@ -159,26 +159,29 @@ class GcsLinks:
             target = outbox[start][0]
             packets = [packet for _, packet in outbox[start:i]]
             links = self.links if target is None else (target,)
-            for chunk in _chunks(packets):
+            for chunk, chunk_packets in _chunks(packets):
                 for link in links:
                     if link in tx:
-                        self._queue_serial(link, chunk)
+                        if not self._queue_serial(link, chunk):
+                            continue      # dropped: not sent, so not logged as sent
                     else:
                         link.write(chunk)
-            if self.log is not None:
-                self._log_sent(links, packets)
+                    if self.log is not None:
+                        self._log_sent(link, chunk_packets)
             start = i
         for link in tx:
             self._drain_serial(link)
         if self.signing:
             self._sync_timestamps()   # for the packets packed from now on
 
-    def _queue_serial(self, link, chunk: bytes) -> None:
+    def _queue_serial(self, link, chunk: bytes) -> bool:
+        """Queue `chunk` for the line; False when it was dropped for want of room."""
         pending = self._tx[link]
         if len(pending) + len(chunk) > SERIAL_TX_QUEUE_BYTES:
             self.tx_dropped += 1      # whole: a packet cut short would spoil the next
-            return
+            return False
         pending += chunk
+        return True
 
     def _drain_serial(self, link) -> None:
         """Write what the line takes now, without waiting (the rest stays queued)."""
@@ -198,11 +201,10 @@ class GcsLinks:
             return
         del pending[:written]
 
-    def _log_sent(self, links, packets: list[bytes]) -> None:
-        for link in links:
-            if isinstance(link, mavutil.mavudp) and link.udp_server and not link.clients:
-                continue        # pymavlink's udpin writes nowhere before a client is heard
-            self.log(self.links.index(link), packets, True)
+    def _log_sent(self, link, packets: list[bytes]) -> None:
+        if isinstance(link, mavutil.mavudp) and link.udp_server and not link.clients:
+            return              # pymavlink's udpin writes nowhere before a client is heard
+        self.log(self.links.index(link), packets, True)
 
     def discard_queued(self) -> None:
         """Drop what is queued and not yet written (``flush`` takes the queue before it
@@ -319,15 +321,17 @@ def _guard_stream_timestamps(mav, links: GcsLinks) -> None:
 
 
 def _chunks(packets: list[bytes]):
-    """Concatenations of whole packets, each at most MAX_DATAGRAM_BYTES (or one packet)."""
-    chunk = b""
+    """(concatenation, its packets): runs of whole packets, each at most
+    MAX_DATAGRAM_BYTES (or one packet)."""
+    chunk, run = b"", []
     for p in packets:
         if chunk and len(chunk) + len(p) > MAX_DATAGRAM_BYTES:
-            yield chunk
-            chunk = b""
+            yield chunk, run
+            chunk, run = b"", []
         chunk += p
+        run.append(p)
     if chunk:
-        yield chunk
+        yield chunk, run
 
 
 def _is_datagram_link(link) -> bool:

@@ -21,7 +21,7 @@ from typing import Mapping
 
 from autopilot.parameters.table import PARAMS, ParamSpec
 
-__all__ = ["load", "save"]
+__all__ = ["load", "save", "fsync_folder"]
 
 
 def load(path: Path | str, table: tuple[ParamSpec, ...] = PARAMS,
@@ -92,9 +92,13 @@ def _write_atomic(path: Path, text: str) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    # The rename is durable only once the folder's entry is on disk too.
-    folder = os.open(path.parent, os.O_RDONLY)
+    fsync_folder(path.parent)   # the rename is durable only once the entry is on disk
+
+
+def fsync_folder(folder: Path) -> None:
+    """Put `folder`'s entries (a file created or renamed in it) on disk."""
+    fd = os.open(folder, os.O_RDONLY)
     try:
-        os.fsync(folder)
+        os.fsync(fd)
     finally:
-        os.close(folder)
+        os.close(fd)
