@@ -25,6 +25,7 @@ import statistics
 import time
 import tomllib
 
+import numpy as np
 import pytest
 from pymavlink.quaternion import Quaternion
 
@@ -296,8 +297,15 @@ def test_battery_status_at_rest_is_a_full_pack_drawing_the_avionics(gcs):
     # THEN the simulator's pack: id 0, all functions, LiPo, temperature unknown
     assert (m.id, m.battery_function, m.type, m.temperature) == (
         0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767)
-    # AND voltage: full (3 x 4.2 V) less the avionics' 0.5 A through 0.05 ohm, in mV
-    assert m.voltages[0] == pytest.approx(REST_V * 1000, abs=15), (m.voltages[0], REST_V)
+    # AND voltage: the open-circuit voltage at the charge left (the avionics have drawn
+    # 0.5 A since the clock started: 15 mV of the curve's 2.7 V per unit of charge near
+    # full in 90 s simulated), less the avionics' 0.5 A through 0.05 ohm, in mV; full is
+    # 3 x 4.2 V less that drop
+    soc = 1.0 - m.current_consumed / BATTERY["capacity_mah"]
+    rest_v = BATTERY["cells"] * float(np.interp(soc, BATTERY["ocv_soc"], BATTERY["ocv_cell_v"])) \
+        - BATTERY["avionics_current_a"] * BATTERY["internal_resistance_ohm"]
+    assert 0 <= m.current_consumed < 0.01 * BATTERY["capacity_mah"] and rest_v <= REST_V
+    assert m.voltages[0] == pytest.approx(rest_v * 1000, abs=15), (m.voltages[0], rest_v)
     assert list(m.voltages[1:]) == [65535] * 9            # cells not measured
     # AND current: the avionics only (the rotors are stopped), in cA
     assert m.current_battery == pytest.approx(BATTERY["avionics_current_a"] * 100, abs=1)
