@@ -192,7 +192,7 @@ def _derivative_into(out, x, w, c):
 def _rk4_steps_into(x, w, cmd, dt, c, lo, hi, decay_full, decay_half, steps):
     """x, w <- `steps` RK4 steps of dt with the rotor command `cmd` held (in place).
 
-    Returns (landed, the velocity the ground took in the last step that landed)."""
+    Returns (landed, the velocity the ground took in the steps that landed, summed)."""
     n = x.shape[0]
     for i in range(4):   # what the motors can reach
         cmd[i] = lo if cmd[i] < lo else (hi if cmd[i] > hi else cmd[i])
@@ -230,7 +230,9 @@ def _rk4_steps_into(x, w, cmd, dt, c, lo, hi, decay_full, decay_half, steps):
             x[3] = x[4] = x[5] = x[10] = x[11] = x[12] = 0.0
         if (x[2] == GROUND_Z_M and x[3] == 0.0 and x[4] == 0.0 and x[5] == 0.0
                 and (z0 > GROUND_Z_M or vz0 != 0.0)):
-            landed, tx, ty, tz = True, -vx0, -vy0, -vz0   # the ground took this velocity
+            # the ground took this velocity: summed, so that a hop within the frame
+            # does not hide the touchdown before it
+            landed, tx, ty, tz = True, tx - vx0, ty - vy0, tz - vz0
         w[:] = w_end
     return landed, tx, ty, tz
 
@@ -324,7 +326,7 @@ def _rk4_steps_aero_into(x, w, cmd, dt, c, a, lo, hi, decay_full, decay_half, st
             x[3] = x[4] = x[5] = x[10] = x[11] = x[12] = 0.0
         if (x[2] == GROUND_Z_M and x[3] == 0.0 and x[4] == 0.0 and x[5] == 0.0
                 and (z0 > GROUND_Z_M or vz0 != 0.0)):
-            landed, tx, ty, tz = True, -vx0, -vy0, -vz0
+            landed, tx, ty, tz = True, tx - vx0, ty - vy0, tz - vz0
         w[:] = w_end
     return landed, tx, ty, tz
 
@@ -351,8 +353,8 @@ def rk4_steps(x: list[float], omega_rad_s: list[float], omega_cmd_rad_s: list[fl
     (inelastic touchdown).
 
     Returns (x_next, omega_next, touchdown) as plain floats: touchdown is the ENU
-    velocity [m/s] the ground took away in the last step that landed the vehicle, or
-    None. Compiled (numba): the four steps of a frame cost about what one Python call
+    velocity [m/s] the ground took away in the steps that landed the vehicle (summed),
+    or None. Compiled (numba): the four steps of a frame cost about what one Python call
     does; tests/test_sitl_stage_times.py holds it to the textbook step built from
     ``state_derivative`` and ``MotorModel``.
     """

@@ -248,7 +248,7 @@ class Simulation:
         self.omega: list[float] = [0.0, 0.0, 0.0, 0.0]
         self.omega_cmd: list[float] = [0.0, 0.0, 0.0, 0.0]
         self.armed = False
-        self._impact_m_s = None    # velocity the ground removed in the last frame [m/s]
+        self._impact_m_s = None    # velocity the ground removed, not yet felt by the IMU [m/s]
         self.frame = 0
         self._truth_frame = -1
         self.geodetic = (sensors.home.lat_deg, sensors.home.lon_deg, sensors.home.alt_m)
@@ -511,8 +511,12 @@ class Simulation:
                 self.x, self.omega, self.omega_cmd, PHYSICS_DT_S, self.consts, self.drag,
                 self.motors, PHYSICS_STEPS)
         if touchdown is not None:
-            # the ground took this velocity away (see _with_impact)
-            self._impact_m_s = touchdown
+            # the ground took this velocity away (see _with_impact), added to what the
+            # accelerometer has still to feel of an earlier touchdown: a hop on the
+            # ground while it was felt had replaced it, and the IMU then missed 3 m/s
+            # of a 4.8 m/s impact (the estimate went on falling through the ground)
+            rest = self._impact_m_s or (0.0, 0.0, 0.0)
+            self._impact_m_s = tuple(a + b for a, b in zip(rest, touchdown))
         self.frame += 1
 
     def write_truth(self, writer: TruthWriter) -> None:

@@ -292,6 +292,38 @@ def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(seed):
     assert est.nominal().position_m[1] > 15.0
 
 
+@pytest.mark.parametrize("fall_s", [0.1, 0.5])
+def test_an_impact_the_imu_did_not_feel_is_reset_to_the_gps_height(fall_s):
+    # GIVEN a filter at rest for 20 s, WHEN the accelerometer reads free fall for fall_s
+    # while GPS and barometer say the vehicle did not move (what an impact the IMU
+    # missed looks like: it felt the fall and not the stop)
+    est = Ekf(CFG, G)
+    t = at_rest(est, 20.0)
+    for k in range(round(fall_s * 250)):
+        tk = t + k / 250
+        est.predict(ImuSample(tk, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        if k % 25 == 0:
+            est.update_gps(GpsFix(tk, LAT0, LON0, ALT0, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10))
+        if k % 5 == 0:
+            est.update_baro(BaroSample(tk, ALT0, 955.0))
+    t += round(fall_s * 250) / 250
+    t = at_rest(est, 3.0, t0=t)
+    # THEN the GPS height is refused (the filter is sure it fell: 0.5 s gives 4.9 m/s
+    # and went on sinking; 0.1 s was 1.4 m low and held there by the baro bias)...
+    assert est.height_resets == 0 and est.stats["gps_vpos"].rejected >= 25
+    t = at_rest(est, 4.0, t0=t)
+    # ... until gps_reset_timeout_s (5 s) of refusals, and then the filter takes the GPS
+    # height and climb rate, and the barometer agrees again
+    assert est.height_resets == 1
+    baro_rejected = est.stats["baro"].rejected
+    at_rest(est, 2.0, t0=t)
+    e = est.estimate()
+    print(f"{fall_s} s unfelt: 2 s after the reset {e.position_m[2]:+.3f} m, "
+          f"{e.velocity_m_s[2]:+.3f} m/s")
+    assert abs(e.position_m[2]) < 0.05 and abs(e.velocity_m_s[2]) < 0.05 and e.healthy
+    assert est.stats["baro"].rejected == baro_rejected
+
+
 def test_the_same_seed_gives_the_same_estimates():
     a = fly_with_sensors("gps", seed=5, duration_s=12.0)[0]
     b = fly_with_sensors("gps", seed=5, duration_s=12.0)[0]

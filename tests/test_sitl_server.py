@@ -824,8 +824,9 @@ def test_hold_disarmed_after_is_refused_in_real_time():
 
 
 # ------------------------------------------------------------------ touchdown on the IMU
-def test_the_accelerometer_feels_a_touchdown_within_its_range():
-    # GIVEN the simulator (exact sensors), the vehicle dropped from 0.5 m, rotors off
+def _dropped(height_m):
+    """The simulator (exact sensors) with the vehicle at rest `height_m` above the
+    ground, rotors off; a decoder for its frames; g [m/s^2]."""
     from autopilot.links.sim_link import SimDecoder
     from autopilot.vehicle.params import load_vehicle
     from sitl.dynamics import hover_state
@@ -833,15 +834,25 @@ def test_the_accelerometer_feels_a_touchdown_within_its_range():
     from sitl.server import Simulation
     vehicle = load_vehicle()
     sim = Simulation(vehicle, load_sensor_config("perfect"), seed=0)
-    sim.x = hover_state((0.0, 0.0, 0.5))
-    decoder = SimDecoder()
-    g, dt = vehicle.gravity_m_s2, 0.004
+    sim.x = hover_state((0.0, 0.0, height_m))
+    return sim, SimDecoder(), vehicle.gravity_m_s2
+
+
+def _vertical_force(sim, decoder):
+    """This frame's accelerometer z [m/s^2, body FLU] as the autopilot decodes it."""
+    frame = None
+    for datagram in [*sim.datagrams(), sim.truth_datagram()]:
+        frame = decoder.decode(datagram) or frame
+    return frame.imu.accel_m_s2[2]
+
+
+def test_the_accelerometer_feels_a_touchdown_within_its_range():
+    # GIVEN the simulator (exact sensors), the vehicle dropped from 0.5 m, rotors off
+    sim, decoder, g = _dropped(0.5)
+    dt = 0.004
     vertical = []
     for _ in range(150):                       # 0.6 s: falls 0.32 s, then rests
-        frame = None
-        for datagram in [*sim.datagrams(), sim.truth_datagram()]:
-            frame = decoder.decode(datagram) or frame
-        vertical.append(frame.imu.accel_m_s2[2])
+        vertical.append(_vertical_force(sim, decoder))
         sim.advance()
     # THEN free fall reads ~0, rest reads g, and the integral of (f_z - g) over the
     # whole drop is ~0: the accelerometer says the vehicle stopped, as it did (without
@@ -861,3 +872,26 @@ def test_the_accelerometer_feels_a_touchdown_within_its_range():
     assert max(vertical) <= 16 * g0
     # AND every truth message packed (its int16 fields are clamped)
     assert decoder.malformed == 0
+
+
+def test_a_hop_while_the_touchdown_is_felt_does_not_hide_it():
+    # GIVEN the simulator (exact sensors), the vehicle dropped from 2 m onto the ground
+    # (6.3 m/s: 11 frames of spike), and in the second frame of the spike the rotors
+    # lift it 1 mm and it touches down again (a stopped rotor's vehicle pressing at full
+    # thrust against the ground did so: the IMU then missed 3 of the 4.8 m/s)
+    sim, decoder, g = _dropped(2.0)
+    dt = 0.004
+    vertical, hopped = [], False
+    for _ in range(300):
+        vertical.append(_vertical_force(sim, decoder))
+        if not hopped and vertical[-1] > 10 * g:      # the spike's first frame
+            x = list(sim.x)
+            x[2], x[5] = 0.001, -0.3                   # 1 mm up, sinking 0.3 m/s
+            sim.x, hopped = x, True
+        sim.advance()
+    # THEN the accelerometer's integral says "stopped", but for the hop's 0.3 m/s (set
+    # by hand, so never felt going down, and felt stopping): +0.3 m/s. The hop's
+    # touchdown is added to what was left of the impact, not put in its place (which
+    # gave -5.35 m/s: the IMU said it still fell at 5 m/s)
+    assert hopped and vertical[-1] == pytest.approx(g)
+    assert abs(sum((f - g) * dt for f in vertical) - 0.3) < g * dt

@@ -225,9 +225,10 @@ def test_four_steps_at_once_are_four_textbook_steps_and_say_when_it_landed(motor
             want_x, want_w = _textbook_rk4(want_x, want_w, cmd, 1e-3, c, motors)
             if (want_x[2] == 0.0 and want_x[3:6] == [0.0, 0.0, 0.0]
                     and (before[2] > 0.0 or before[5] != 0.0)):
-                want_touchdown = (-before[3], -before[4], -before[5])
+                t = want_touchdown or (0.0, 0.0, 0.0)
+                want_touchdown = (t[0] - before[3], t[1] - before[4], t[2] - before[5])
         # THEN they end on the same doubles, and the velocity the ground took away in
-        # the last landing step (if one landed) is reported
+        # the landing steps (if one landed; summed over a hop) is reported
         assert (got_x, got_w, touchdown) == (want_x, want_w, want_touchdown), i
         landed += touchdown is not None
     assert landed > 50    # the cases do land

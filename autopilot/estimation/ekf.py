@@ -27,7 +27,14 @@ on the current error through dp(t - d) = dp - d dv (the error moves little in 0.
 Measurement updates are scalar and sequential (no matrix inverse); each group
 (GPS horizontal position, vertical, velocity, baro, heading) is gated as a whole on
 its per-axis innovation test ratio y^2 / (gate^2 S), as EKF2 does; rejected groups are
-counted. A horizontal position rejected for `gps_reset_timeout_s` is reset to the GPS.
+counted. A horizontal position rejected for `gps_reset_timeout_s` is reset to the GPS;
+so are the height and climb rate when the GPS height has been rejected that long (EKF2
+resets its height to its reference the same way), with the baro bias that makes the
+barometer agree: the bias state can absorb any height error, so the barometer's
+acceptance says nothing. Without the reset, an impact the accelerometer did not feel in
+full left a filter sure that the vehicle still fell, gating out every fix that said
+otherwise (measured: 84 m below the ground, for good; 0.1 s of unfelt free fall: 1.4 m
+low for good, the baro bias holding the difference).
 Each group also keeps the time of its last accepted fusion, which `sensor_health` reports.
 """
 from __future__ import annotations
@@ -201,7 +208,9 @@ class Ekf:
         self._still = StillAverage(c.init_time_s)
         self._last_position_fusion_s = -math.inf
         self._rejecting_since_s: float | None = None
+        self._height_rejected_since_s: float | None = None   # the GPS height's refusals
         self.gps_resets = 0
+        self.height_resets = 0
         self.stats = {k: FusionStats() for k in ("gps_hpos", "gps_vpos", "gps_vel", "baro", "mag")}
 
     # -- inspection ------------------------------------------------------------------
@@ -452,7 +461,13 @@ class Ekf:
                 self._rejecting_since_s = t
             if t - self._rejecting_since_s >= c.gps_reset_timeout_s - 1e-9:
                 self._reset_horizontal(z, v_then, fix, sh2)
-        self._fuse_group("gps_vpos", rows[2:], c.gps_gate_sigma)
+        if self._fuse_group("gps_vpos", rows[2:], c.gps_gate_sigma):
+            self._height_rejected_since_s = None
+        else:
+            if self._height_rejected_since_s is None:
+                self._height_rejected_since_s = t
+            if t - self._height_rejected_since_s >= c.gps_reset_timeout_s - 1e-9:
+                self._reset_vertical(z, v_then, fix, sv2)
 
     def _fuse_gps_velocity(self, t_meas: float, fix: GpsFix) -> None:
         _, v_then = self._delayed(t_meas)
@@ -484,6 +499,25 @@ class Ekf:
         self.gps_resets += 1
         self._rejecting_since_s = None
         self._last_position_fusion_s = self._time_s
+
+    def _reset_vertical(self, z, v_then, fix: GpsFix, sv2: float) -> None:
+        """Jump to the GPS height and climb rate after the GPS height was refused too
+        long, and take the baro bias that makes the barometer agree (it absorbed part of
+        the wrong height meanwhile)."""
+        self._correction[2] += z[2] - self._bgps[2] - self._p[2]
+        self._p[2] = z[2] - self._bgps[2]
+        self._v[2] = fix.velocity_enu_m_s[2]
+        self._correction[5] += fix.velocity_enu_m_s[2] - v_then[2]
+        baro = self._last_baro
+        if baro is not None:
+            self._bbaro = baro.altitude_m - self.origin[2] - self._p[2]
+        for i in (2, 5, BBARO_):
+            self.P[i, :] = self.P[:, i] = 0.0
+        self.P[2, 2] = sv2
+        self.P[5, 5] = self.config.gps_velocity_noise_m_s ** 2
+        self.P[BBARO_, BBARO_] = self.config.baro_noise_m ** 2 + sv2
+        self.height_resets += 1
+        self._height_rejected_since_s = None
 
     def update_baro(self, sample: BaroSample) -> None:
         """Queue a barometric altitude: origin altitude + p_z + baro bias."""
