@@ -40,6 +40,16 @@ LANDED_VZ_M_S = 0.2
 LANDED_VXY_M_S = 1.0
 LANDED_TIME_S = 1.0
 AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
+# Crash (ArduPilot's crash check, FS_CRASH_CHECK, in this vehicle's terms): in the air by
+# the landed detector, yet within CRASH_HEIGHT_M of home and as still as a landed vehicle,
+# while the reference is more than CRASH_BELOW_REF_M above: the vehicle is on the ground
+# where nobody asked it to be (a stopped rotor brought it down and the controller pushes
+# at full thrust against the ground). For CRASH_TIME_S (ArduPilot's 2 s) -> disarm. The
+# height bound is loose (a GPS-grade estimate can put the ground 0.8 m above home): a
+# vehicle that sits still 1 m below its reference this low cannot fly anyway.
+CRASH_HEIGHT_M = 1.0
+CRASH_BELOW_REF_M = 1.0
+CRASH_TIME_S = 2.0
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
 IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
 
@@ -55,6 +65,7 @@ class CommanderSettings:
     preflight_disarm_s: float = 10.0    # armed on the ground without taking off (COM_DISARM_PRFLT)
     offboard_loss_s: float = 1.0        # no setpoint this long: leave offboard (COM_OF_LOSS_T);
                                         # timed by the caller on the wall clock (link liveness)
+    crash_check: int = 1                # 1: disarm on a crash, 0: off (ArduPilot FS_CRASH_CHECK)
     failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
 
 
@@ -97,6 +108,7 @@ class Commander:
         self._filtered = None              # low-passed (height, vz, horizontal speed)
         self._filter_time: float | None = None
         self._landed_at: float | None = None
+        self._crashed_since: float | None = None   # when the crash check's conditions began
         self._pending_takeoff_alt: float | None = None
         self._setpoint = None                # the newest offboard setpoint
         self._streaming = False              # the caller's judgement: one came within
@@ -408,6 +420,7 @@ class Commander:
             if self.armed and height > AIRBORNE_HEIGHT_M and thrust_lp >= LANDED_THRUST_SHARE:
                 self.on_ground = False
                 self._still_since = None
+                self._crashed_since = None
                 self._armed_at = None
             elif self.armed and self._landed_at is not None \
                     and t_s - self._landed_at >= self.settings.auto_disarm_s:
@@ -423,7 +436,10 @@ class Commander:
         # Without position the horizontal velocity is dead-reckoned: it drifts, and is
         # no sign of flight.
         drifting_ok = self.descending or vxy_lp < LANDED_VXY_M_S
-        if ref_on_ground and down and abs(vz_lp) < LANDED_VZ_M_S and drifting_ok:
+        still = abs(vz_lp) < LANDED_VZ_M_S and drifting_ok
+        if self._crashed(t_s, reference, height_lp, still):
+            return
+        if ref_on_ground and down and still:
             if self._still_since is None:
                 self._still_since = t_s
             elif t_s - self._still_since >= LANDED_TIME_S:
@@ -433,6 +449,24 @@ class Commander:
         else:
             self._still_since = None
 
+
+    def _crashed(self, t_s: float, reference, height_lp: float, still: bool) -> bool:
+        """The crash check (see CRASH_HEIGHT_M): True once it has disarmed the vehicle."""
+        below_ref = reference is not None and \
+            reference.position_m[2] - self.nav.home_m[2] - height_lp > CRASH_BELOW_REF_M
+        if not (self.settings.crash_check and still and below_ref
+                and height_lp < CRASH_HEIGHT_M):
+            self._crashed_since = None
+            return False
+        if self._crashed_since is None:
+            self._crashed_since = t_s
+        if t_s - self._crashed_since < CRASH_TIME_S:
+            return False
+        self._crashed_since = None
+        self.say(MAV.MAV_SEVERITY_CRITICAL, "Crash detected: disarming")
+        self.on_ground = True     # it lies there: the landed state says so
+        self.disarm(t_s, force=True, reason="crash")
+        return True
 
     def _act(self, trigger, t_s: float) -> None:
         """Carry out a failsafe that has just begun: say it, then its mode change (unless

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from autopilot.commander import FORCE_DISARM_MAGIC, Commander
+from autopilot.commander import FORCE_DISARM_MAGIC, Commander, CommanderSettings
 from autopilot.links.mavlink import mavlink as M
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode, mode_from_custom
@@ -136,6 +136,7 @@ def test_takeoff_climbs_to_the_amsl_altitude_asked_and_lands_then_disarms():
     assert disarmed_at - landed_at == pytest.approx(2.0, abs=FRAME_S)
     assert c.mode is FlightMode.AUTO_LOITER
     assert math.isclose(c.nav.home_m[2], 0.0)
+    assert "Disarmed (landed)" in [text for _, text in c.status]     # not a crash
 
 
 def _landing_commander():
@@ -199,6 +200,61 @@ def test_landing_is_detected_through_gps_velocity_noise():
     # THEN it is on the ground within ~2 s (filter settling + LANDED_TIME_S), then disarms
     assert landed_at is not None and landed_at - t_ground < 2.5
     assert not c.armed
+
+
+# ---------------------------------------------------------------- crash check
+def _held_on_the_ground(c, t0, seconds, z=0.02):
+    """Frames at 250 Hz from t0 with the estimate still on the ground while the
+    reference stays where it was; returns when it was disarmed (None: it was not)."""
+    for k in range(int(seconds * FRAME_HZ)):
+        t = t0 + k / FRAME_HZ
+        step(c, t, estimate(t, z=z), thrust_share=1.6)
+        if not c.armed:
+            return t
+    return None
+
+
+@pytest.mark.parametrize("check", [1, 0])
+def test_a_vehicle_brought_down_below_its_reference_is_disarmed_as_a_crash(check):
+    # GIVEN a vehicle holding 3 m (ArduPilot's crash check on, or off)
+    c = commander()
+    c.settings = CommanderSettings(crash_check=check)
+    airborne(c, t=30.0, z=3.0)
+    # WHEN it is suddenly still on the ground (a stopped rotor brought it down) while the
+    # reference stays at 3 m and the controller pushes at full thrust
+    disarmed_at = _held_on_the_ground(c, 30.0, 5.0)
+    if not check:
+        # THEN with the check off it stays armed and in the air, as before
+        assert disarmed_at is None and c.armed and not c.on_ground
+        return
+    # THEN it is disarmed CRASH_TIME_S (2 s) after the low-passed height fell below 1 m
+    # (one frame here: the first sample after 30 s of flight resets the filter), and the
+    # ground station is told; it lies on the ground
+    assert disarmed_at == pytest.approx(30.0 + 2.0, abs=FRAME_S)
+    texts = [text for _, text in c.status]
+    assert "Crash detected: disarming" in texts and "Disarmed (crash)" in texts
+    assert c.on_ground and c.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    # AND it may be armed again (ArduPilot too: a crash is no termination)
+    assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 40.0) == \
+        M.MAV_RESULT_ACCEPTED
+
+
+def test_the_crash_check_leaves_a_sinking_vehicle_and_a_low_hover_alone():
+    c = commander()
+    airborne(c, t=30.0, z=3.0)
+    # a vehicle sinking through 0.5 m at 0.5 m/s below a 3 m reference is not still
+    for k in range(3 * FRAME_HZ):
+        t = 30.0 + k / FRAME_HZ
+        step(c, t, estimate(t, z=0.5, vz=-0.5), thrust_share=1.6)
+    assert c.armed
+    # a vehicle held still 0.7 m below a low reference (1 m, the lowest takeoff) is not
+    # crashed either: it may be close to the ground on purpose
+    low = commander()
+    airborne(low, t=30.0, z=1.0)
+    assert low.nav.peek(60.0).position_m[2] == pytest.approx(1.0)
+    assert _held_on_the_ground(low, 30.0, 3.0, z=0.3) is None and low.armed
+    assert not any("Crash" in text for _, text in low.status)
+    assert not any("Crash" in text for _, text in c.status)
 
 
 # ---------------------------------------------------------------- altitude hold, offboard

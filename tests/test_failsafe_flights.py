@@ -273,3 +273,28 @@ def test_a_lost_vehicle_is_terminated_motors_off(tmp_path, fault, text):
     assert where[2] == 0.0 and max(rotors) < 1.0
     if fault == "imu-nan":       # IMU_LOSS_S after the last finite sample (to a frame)
         assert took_s == pytest.approx(0.2, abs=0.0041)
+
+
+def test_a_vehicle_down_on_a_stopped_rotor_is_disarmed_by_the_crash_check(tmp_path):
+    # GIVEN the circle in flight, WHEN the front rotor stops: the mixer keeps it level
+    # and it comes down (spinning in yaw), the reference still at 5 m
+    with Stack(tmp_path, sim_args=["--fault", f"motor:1:0@{FAULT_AT_S:g}"]) as stack:
+        gcs = stack.gcs
+        since = circle_until_fault(stack)
+        wait_disarmed(gcs, 30.0)
+        texts = gcs.statustexts(since)
+        took_s = said_at_s(stack, "Crash detected: disarming") - FAULT_AT_S
+        gcs.collect(0.5)
+        where, rotors, header, rows = final_rest(stack)
+    # THEN the crash check (ArduPilot's) disarms it on the ground, instead of leaving it
+    # there at full thrust against the ground for the rest of the mission (measured: 40 s,
+    # until the mission's own landing), and it is no termination: the motors simply stop
+    print(f"motor 1 stopped: crash check disarmed {took_s:.2f} s after the fault (simulated)")
+    assert "Disarmed (crash)" in texts and "Flight terminated: motors off" not in texts
+    col = {name: k for k, name in enumerate(header)}
+    touchdown_s = next(row[col["time_s"]] for row in rows
+                       if row[col["time_s"]] > FAULT_AT_S and row[col["up_m"]] <= 0.0)
+    # on the ground, then CRASH_TIME_S (2 s) after the low-passed (0.5 s) height and
+    # vertical speed say still; measured 2.9 s from touch-down
+    assert 2.0 <= took_s - (touchdown_s - FAULT_AT_S) <= 4.0, (took_s, touchdown_s)
+    assert where[2] == 0.0 and max(rotors) < 1.0

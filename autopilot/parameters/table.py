@@ -165,6 +165,11 @@ PARAMS: tuple[ParamSpec, ...] = (
               "Disarm this long after arming if the vehicle has not taken off, simulated "
               "clock; 0: never (CommanderSettings.preflight_disarm_s)", "live",
               CommanderSettings.preflight_disarm_s),
+    ParamSpec("FS_CRASH_CHECK", "", 0, 1,
+              "Crash check (ArduPilot's): in the air, yet still within 1 m of home for 2 s "
+              "while the reference is over 1 m above: 1 disarm, 0 off "
+              "(CommanderSettings.crash_check)", "live", CommanderSettings.crash_check,
+              allowed=(0, 1)),
     ParamSpec("COM_OF_LOSS_T", "s", 0.0, 60.0,
               "Offboard: no setpoint for this long (wall clock: it is the link's liveness) "
               "is a setpoint loss (CommanderSettings.offboard_loss_s)", "live",
@@ -227,7 +232,7 @@ _NAVIGATOR = {"MIS_TAKEOFF_ALT": "takeoff_altitude_m", "RTL_RETURN_ALT": "rtl_al
 _MISSION = {"RTL_RETURN_ALT": "rtl_altitude_m", "MPC_XY_CRUISE": "cruise_speed_m_s",
             "MPC_Z_V_AUTO_UP": "climb_rate_m_s", "MPC_LAND_SPEED": "land_rate_m_s"}
 _COMMANDER = {"COM_DISARM_LAND": "auto_disarm_s", "COM_DISARM_PRFLT": "preflight_disarm_s",
-              "COM_OF_LOSS_T": "offboard_loss_s"}
+              "COM_OF_LOSS_T": "offboard_loss_s", "FS_CRASH_CHECK": "crash_check"}
 _FAILSAFE = {"COM_DL_LOSS_T": "datalink_loss_s", "NAV_DLL_ACT": "datalink_action",
              "COM_DLL_EXCEPT": "datalink_exceptions", "BAT_LOW_THR": "battery_low",
              "BAT_CRIT_THR": "battery_critical", "BAT_EMERGEN_THR": "battery_emergency",
