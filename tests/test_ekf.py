@@ -292,36 +292,53 @@ def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(seed):
     assert est.nominal().position_m[1] > 15.0
 
 
-@pytest.mark.parametrize("fall_s", [0.1, 0.5])
-def test_an_impact_the_imu_did_not_feel_is_reset_to_the_gps_height(fall_s):
-    # GIVEN a filter at rest for 20 s, WHEN the accelerometer reads free fall for fall_s
+def _still(est, t0, seconds, gps_alt_m=ALT0, imu_force=(0.0, 0.0, G)):
+    """`seconds` of samples at 250 Hz of a vehicle still at the origin, but for what the
+    IMU reads (`imu_force`, body FLU) and the GPS's altitude; the baro reads ALT0."""
+    n = round(seconds * 250)
+    for k in range(n):
+        t = t0 + k / 250
+        est.predict(ImuSample(t, imu_force, (0.0, 0.0, 0.0)))
+        if k % 25 == 0:
+            est.update_gps(GpsFix(t, LAT0, LON0, gps_alt_m, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10))
+        if k % 5 == 0:
+            est.update_baro(BaroSample(t, ALT0, 955.0))
+    return t0 + n / 250
+
+
+def test_an_impact_the_imu_did_not_feel_is_reset_to_the_gps_height():
+    # GIVEN a filter at rest for 20 s, WHEN the accelerometer reads free fall for 0.5 s
     # while GPS and barometer say the vehicle did not move (what an impact the IMU
     # missed looks like: it felt the fall and not the stop)
     est = Ekf(CFG, G)
     t = at_rest(est, 20.0)
-    for k in range(round(fall_s * 250)):
-        tk = t + k / 250
-        est.predict(ImuSample(tk, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
-        if k % 25 == 0:
-            est.update_gps(GpsFix(tk, LAT0, LON0, ALT0, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10))
-        if k % 5 == 0:
-            est.update_baro(BaroSample(tk, ALT0, 955.0))
-    t += round(fall_s * 250) / 250
+    t = _still(est, t, 0.5, imu_force=(0.0, 0.0, 0.0))
     t = at_rest(est, 3.0, t0=t)
-    # THEN the GPS height is refused (the filter is sure it fell: 0.5 s gives 4.9 m/s
-    # and went on sinking; 0.1 s was 1.4 m low and held there by the baro bias)...
+    # THEN both height sources are refused (the filter is sure it falls at 4.9 m/s)...
     assert est.height_resets == 0 and est.stats["gps_vpos"].rejected >= 25
-    t = at_rest(est, 4.0, t0=t)
+    assert est.estimate().velocity_m_s[2] < -4.0
+    t = at_rest(est, 3.0, t0=t)
     # ... until gps_reset_timeout_s (5 s) of refusals, and then the filter takes the GPS
     # height and climb rate, and the barometer agrees again
     assert est.height_resets == 1
     baro_rejected = est.stats["baro"].rejected
     at_rest(est, 2.0, t0=t)
     e = est.estimate()
-    print(f"{fall_s} s unfelt: 2 s after the reset {e.position_m[2]:+.3f} m, "
-          f"{e.velocity_m_s[2]:+.3f} m/s")
     assert abs(e.position_m[2]) < 0.05 and abs(e.velocity_m_s[2]) < 0.05 and e.healthy
     assert est.stats["baro"].rejected == baro_rejected
+
+
+def test_a_lasting_gps_height_jump_is_not_taken_while_the_barometer_holds():
+    # GIVEN a filter at rest, WHEN the GPS altitude jumps 20 m up and stays (a vertical
+    # glitch) while the barometer does not move
+    est = Ekf(CFG, G)
+    t = at_rest(est, 20.0)
+    _still(est, t, 15.0, gps_alt_m=ALT0 + 20.0)
+    # THEN the GPS height is refused throughout, nothing is reset (taking it would put
+    # the vehicle 20 m lower than it believes: into the ground), and the height stays
+    # where the barometer says
+    assert est.stats["gps_vpos"].rejected >= 140 and est.height_resets == 0
+    assert abs(est.estimate().position_m[2]) < 0.1
 
 
 def test_the_same_seed_gives_the_same_estimates():

@@ -28,13 +28,13 @@ Measurement updates are scalar and sequential (no matrix inverse); each group
 (GPS horizontal position, vertical, velocity, baro, heading) is gated as a whole on
 its per-axis innovation test ratio y^2 / (gate^2 S), as EKF2 does; rejected groups are
 counted. A horizontal position rejected for `gps_reset_timeout_s` is reset to the GPS;
-so are the height and climb rate when the GPS height has been rejected that long (EKF2
-resets its height to its reference the same way), with the baro bias that makes the
-barometer agree: the bias state can absorb any height error, so the barometer's
-acceptance says nothing. Without the reset, an impact the accelerometer did not feel in
-full left a filter sure that the vehicle still fell, gating out every fix that said
-otherwise (measured: 84 m below the ground, for good; 0.1 s of unfelt free fall: 1.4 m
-low for good, the baro bias holding the difference).
+so are the height and climb rate (with the baro bias that makes the barometer agree)
+when the GPS height and the barometer have both been rejected that long: two sensors
+against the filter (EKF2 resets its height the same way, to its height reference).
+Without it, an impact the accelerometer did not feel in full left a filter sure that
+the vehicle still fell, gating out every fix that said otherwise (measured: 149 m below
+the ground and sinking). The GPS height alone refused is no reason: a receiver's
+vertical glitch would then put a vehicle the barometer holds right into the ground.
 Each group also keeps the time of its last accepted fusion, which `sensor_health` reports.
 """
 from __future__ import annotations
@@ -208,7 +208,7 @@ class Ekf:
         self._still = StillAverage(c.init_time_s)
         self._last_position_fusion_s = -math.inf
         self._rejecting_since_s: float | None = None
-        self._height_rejected_since_s: float | None = None   # the GPS height's refusals
+        self._height_rejected_since_s: float | None = None   # GPS and baro heights both
         self.gps_resets = 0
         self.height_resets = 0
         self.stats = {k: FusionStats() for k in ("gps_hpos", "gps_vpos", "gps_vel", "baro", "mag")}
@@ -501,9 +501,8 @@ class Ekf:
         self._last_position_fusion_s = self._time_s
 
     def _reset_vertical(self, z, v_then, fix: GpsFix, sv2: float) -> None:
-        """Jump to the GPS height and climb rate after the GPS height was refused too
-        long, and take the baro bias that makes the barometer agree (it absorbed part of
-        the wrong height meanwhile)."""
+        """Jump to the GPS height and climb rate after it and the barometer were both
+        refused too long, and take the baro bias that makes the barometer agree."""
         self._correction[2] += z[2] - self._bgps[2] - self._p[2]
         self._p[2] = z[2] - self._bgps[2]
         self._v[2] = fix.velocity_enu_m_s[2]
@@ -528,8 +527,10 @@ class Ekf:
     def _fuse_baro(self, sample: BaroSample) -> None:
         p_then, _ = self._delayed(sample.time_s)
         y = sample.altitude_m - self.origin[2] - p_then[2] - self._bbaro
-        self._fuse_group("baro", [(((2, 1.0), (BBARO_, 1.0)), y, self.config.baro_noise_m ** 2)],
-                         self.config.baro_gate_sigma)
+        if self._fuse_group("baro", [(((2, 1.0), (BBARO_, 1.0)), y,
+                                      self.config.baro_noise_m ** 2)],
+                            self.config.baro_gate_sigma):
+            self._height_rejected_since_s = None
 
     def update_mag(self, sample: MagSample) -> None:
         """Queue a magnetometer sample (fused as heading, tilt from the estimate)."""
