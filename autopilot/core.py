@@ -93,6 +93,7 @@ class FlightCore:
         self._gcs_heard_wall_s: float | None = None   # a ground station's last HEARTBEAT
         self._frame_time_s = 0.0
         self._ground_z_m = math.nan              # the height it stood at [m, local ENU]
+        self._lifted = False                     # off the ground since it spooled up
 
     def _undelayed_law(self) -> DelayedLqrController | None:
         """The law for a loop with no delay: the paper's K (None) for ``lqr``; for
@@ -234,20 +235,24 @@ class FlightCore:
         if not cmd.armed:
             self._reference = None
             self._reset_laws()
-            self._ground_z_m = estimate.position_m[2]
+            self._ground_z_m, self._lifted = estimate.position_m[2], False
             return _OFF
         self.armed_cycles += 1
         ref = self._reference = self.nav.advance(t)
         if ref is None or cmd.motors_idle(t):
             self._reset_laws()
-            self._ground_z_m = estimate.position_m[2]
+            self._ground_z_m, self._lifted = estimate.position_m[2], False
             return self._idle
         ff = self.controller_cfg
         sp = setpoint_from_flat(ref, self.vehicle, time_s=t,
                                 attitude_ff=ff.attitude_feedforward,
                                 thrust_ff=ff.thrust_feedforward)
         x = estimate.state_vector()
-        lifted = not cmd.on_ground or x[2] - self._ground_z_m > LIFT_OFF_M
+        # Latched until it idles or disarms: a heavy vehicle in a gusty wind that dipped
+        # back under LIFT_OFF_M lost its horizontal feedback and its attitude priority
+        # there, and bounced at 0.1-0.6 m, tilted 30-57 deg, for 10 s
+        lifted = self._lifted = (self._lifted or not cmd.on_ground
+                                 or x[2] - self._ground_z_m > LIFT_OFF_M)
         if not lifted:
             # Spooled up but not yet off the ground: horizontal position and velocity are
             # not fed back, as PX4 does until lift-off. The ground holds the vehicle, and

@@ -98,10 +98,10 @@ def _case_result(log, steady_from_s: float, altitude_offset_m: float) -> dict:
 def run_cases(laps: int = LAPS) -> dict:
     vehicle = load_vehicle()
     config = load_controller()
-    # The paper's law as written: no limit on the tilt a large error asks for (its
-    # 10 m start is the case the limit exists for)
+    # The paper's law as written: no limit on the tilt or the speed a large error asks
+    # for (its 10 m start is the case the limits exist for)
     paper_controller, _ = design_controller(vehicle, replace(config, rate_hz=1000.0),
-                                            max_tilt_error_rad=None)
+                                            max_tilt_error_rad=None, speed_limits_m_s=None)
     duration = laps * PERIOD_S
     ref = paper_reference(vehicle)
     results = {}

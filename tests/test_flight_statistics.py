@@ -45,21 +45,21 @@ PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.585, 1.885, 0.3707, 0.3592, 0.4111, 0.9067],
- 'tracking_xyz': {'mean': 0.753,
-                  'std': 0.5918,
+ 'tracking_xyz_m': [0.585, 1.885, 0.3707, 0.3592, 0.4111, 0.9084],
+ 'tracking_xyz': {'mean': 0.7532,
+                  'std': 0.5919,
                   'upper95': 1.24,
-                  'p95': 1.64,
+                  'p95': 1.641,
                   'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4423, 'y': 0.3461, 'z': 0.4175, 'xyz': 0.753},
- 'estimator_mean_m': {'x': 0.4086, 'y': 0.3177, 'z': 0.4329, 'xyz': 0.7233},
- 'estimator_upper95_m': {'x': 0.5848, 'y': 0.4765, 'z': 0.902, 'xyz': 1.194},
- 'estimator_rms_m': {'x': 0.453, 'y': 0.3633, 'z': 0.6771, 'xyz': 0.8919},
- 'estimator_rms_upper95_m': {'x': 0.5871, 'y': 0.5036, 'z': 1.139, 'xyz': 1.353},
+ 'tracking_mean_m': {'x': 0.4431, 'y': 0.3456, 'z': 0.4176, 'xyz': 0.7532},
+ 'estimator_mean_m': {'x': 0.4092, 'y': 0.3173, 'z': 0.4329, 'xyz': 0.7235},
+ 'estimator_upper95_m': {'x': 0.5859, 'y': 0.4758, 'z': 0.9021, 'xyz': 1.194},
+ 'estimator_rms_m': {'x': 0.4537, 'y': 0.3628, 'z': 0.6771, 'xyz': 0.8922},
+ 'estimator_rms_upper95_m': {'x': 0.5882, 'y': 0.5029, 'z': 1.139, 'xyz': 1.353},
  'estimator_max_m': {'x': 0.6419, 'y': 0.6116, 'z': 1.594, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.0245}
+ 'saturated_mean': 0.02457}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
@@ -186,7 +186,7 @@ def test_gps_estimator_error_is_below_the_receivers_stated_accuracy_on_average(f
         d = distribution([r["estimator_rms_m"][axis] for r in flights["gps"]])
         # THEN the README's claim: the pooled RMS (the error's 1 sigma over the seeds) is
         # below the receiver's stated 1 sigma on each axis, and so is the mean (measured
-        # pooled 0.452 / 0.363 / 0.677 m against 0.583 / 0.583 / 0.943 m)
+        # pooled 0.454 / 0.363 / 0.677 m against 0.583 / 0.583 / 0.943 m)
         assert d["rms"] < acc[axis], axis
         assert d["mean"] < acc[axis], axis
     # AND its caveat: single flights are not (2, 1, 1 of 6 over it on x, y, z: pinned)

@@ -141,3 +141,35 @@ def test_a_large_horizontal_error_asks_for_35_degrees_of_tilt_at_most():
     # AND an error of the circle's size (centimetres) is not touched
     x[0], x[1], x[3], x[4] = 0.03, -0.02, 0.01, 0.02
     np.testing.assert_array_equal(law.error(x, ref)[[0, 1, 3, 4]], [0.03, -0.02, 0.01, 0.02])
+
+
+def test_a_large_position_error_is_closed_at_the_speed_limits():
+    from autopilot.control.law import SPEED_LIMITS_M_S
+    law, _ = design_controller(load_vehicle(), load_controller())
+    k = law.K
+    v_xy, v_up, v_down = SPEED_LIMITS_M_S
+    # GIVEN the estimate 20 m off its reference (an estimator reset to a glitched GPS),
+    # 12 m East and 16 m North, closing on it at 5 m/s
+    x, ref = np.zeros(12), np.zeros(12)
+    x[0], x[1], x[3], x[4] = 12.0, 16.0, -0.6 * v_xy, -0.8 * v_xy
+    e = law.error(x, ref)
+    # THEN the error is held at v K_v / K_p = 5 m/s x 6.088 / 10 = 3.04 m, its direction
+    # kept: the law settles where K_p e_p = -K_v e_v, so at 5 m/s it asks for no tilt
+    # (it would hold 5 m/s, not go faster)
+    held = v_xy * k[2, 3] / k[2, 0]
+    assert held == pytest.approx(3.044, abs=1e-3)
+    assert math.hypot(e[0], e[1]) == pytest.approx(held) and e[0] / e[1] == pytest.approx(0.75)
+    assert k[2, 0] * e[0] + k[2, 3] * e[3] == pytest.approx(0.0, abs=1e-9)
+    # AND vertically: 2 m above the reference is held at 1 m/s x 11.38 / 31.62 = 0.36 m
+    # (a descent at 1 m/s), 5 m below at 3 m/s x 0.36 = 1.08 m
+    x[:5] = 0.0
+    x[2] = 2.0
+    assert law.error(x, ref)[2] == pytest.approx(v_down * k[0, 5] / k[0, 2]) == \
+        pytest.approx(0.360, abs=1e-3)
+    x[2] = -5.0
+    assert law.error(x, ref)[2] == pytest.approx(-v_up * k[0, 5] / k[0, 2])
+    # AND the paper's law as written limits nothing
+    paper, _ = design_controller(load_vehicle(), load_controller(), max_tilt_error_rad=None,
+                                 speed_limits_m_s=None)
+    x[0], x[1], x[2] = 12.0, 16.0, -5.0
+    np.testing.assert_array_equal(paper.error(x, ref)[:3], [12.0, 16.0, -5.0])

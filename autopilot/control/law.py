@@ -14,6 +14,14 @@ hold the vehicle at, (K_p e_p + K_v e_v) / K_angle, is at most ``MAX_TILT_ERROR_
 linear law asked to fly back 1.9 m at 2.4 m/s (a takeoff in a 5 m/s wind) commanded
 tilts past 90° and flipped the vehicle; on the paper's circle the errors are millimetres
 and nothing is limited.
+
+A large position error is limited first, to what makes the vehicle close it at no more
+than ``SPEED_LIMITS_M_S`` (PX4's MPC_XY_CRUISE, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN
+defaults): the law settles where K_p e_p = -K_v e_v, so a position error held at
+v K_v / K_p closes at v. The horizontal error keeps its direction. Without it the tilt
+limit alone let the vehicle run at its tilt's acceleration until the velocity term
+balanced the whole error: a 20 m estimator reset (a GPS glitch outlasting the EKF's
+5 s gate) sent it off at 14.6 m/s, tilted 52°, into the ground.
 """
 from __future__ import annotations
 
@@ -32,6 +40,8 @@ __all__ = ["LqrController", "design_controller"]
 
 _TWO_PI = 2.0 * math.pi
 MAX_TILT_ERROR_RAD = math.radians(35.0)   # the tilt a horizontal error may ask for
+#: The speeds [m/s] at which a position error is closed at most: horizontal, up, down
+SPEED_LIMITS_M_S = (5.0, 3.0, 1.0)
 
 
 class LqrController:
@@ -42,9 +52,12 @@ class LqrController:
     K : (4, 12) gain on [Px..r] giving [T, tau_phi, tau_theta, tau_psi] [N, N m].
     """
 
-    def __init__(self, K: np.ndarray, max_tilt_error_rad: float | None = MAX_TILT_ERROR_RAD):
-        """max_tilt_error_rad: the tilt a horizontal error may ask for [rad]; None: no
-        limit (the paper's law as written, for its reproduction)."""
+    def __init__(self, K: np.ndarray, max_tilt_error_rad: float | None = MAX_TILT_ERROR_RAD,
+                 speed_limits_m_s: tuple[float, float, float] | None = SPEED_LIMITS_M_S):
+        """max_tilt_error_rad: the tilt a horizontal error may ask for [rad];
+        speed_limits_m_s: (horizontal, up, down) speeds a position error is closed at,
+        at most [m/s]. None: no limit (the paper's law as written, for its
+        reproduction)."""
         self.K = np.array(K, dtype=float)
         self._e = np.empty(12)
         self._max_tilt = max_tilt_error_rad
@@ -53,6 +66,15 @@ class LqrController:
         # the y axis (roll torque row): the tilt an error asks for is their ratio
         self._tilt_x = (k[2, 0], k[2, 3], k[2, 7])
         self._tilt_y = (k[1, 1], k[1, 4], k[1, 6])
+        # The position errors held at those speeds [m]: horizontal, below, above the
+        # reference (None: no limit, or a K without position and velocity feedback)
+        self._max_e = None
+        if speed_limits_m_s is not None:
+            xy = min(_kv_over_kp(*self._tilt_x[:2]), _kv_over_kp(*self._tilt_y[:2]))
+            z = _kv_over_kp(k[0, 2], k[0, 5])
+            if xy > 0.0 and z > 0.0:
+                v_xy, v_up, v_down = speed_limits_m_s
+                self._max_e = (v_xy * xy, v_up * z, v_down * z)
 
     def error(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
         """Tracking error X - X_ref in the controller's frame (reuses one buffer)."""
@@ -65,6 +87,16 @@ class LqrController:
             ex, ey, evx, evy = e[0], e[1], e[3], e[4]
             e[0], e[1] = c * ex + s * ey, -s * ex + c * ey
             e[3], e[4] = c * evx + s * evy, -s * evx + c * evy
+        if self._max_e is not None:
+            horizontal, below, above = self._max_e
+            n = math.hypot(e[0], e[1])
+            if n > horizontal:
+                e[0] *= horizontal / n
+                e[1] *= horizontal / n
+            if e[2] > above:          # above the reference: the descent's limit
+                e[2] = above
+            elif e[2] < -below:
+                e[2] = -below
         limit = self._max_tilt
         for (kp, kv, ka), i in ((self._tilt_x, 0), (self._tilt_y, 1)):
             if limit is not None and ka != 0.0:
@@ -80,8 +112,14 @@ class LqrController:
         return setpoint.u_ff - self.K @ self.error(x, setpoint.x_ref)
 
 
+def _kv_over_kp(kp: float, kv: float) -> float:
+    """K_v / K_p [s] of one axis (gains of one sign); 0 when it has no such feedback."""
+    return kv / kp if kp * kv > 0.0 else 0.0
+
+
 def design_controller(vehicle: VehicleParams, config: ControllerConfig,
                       max_tilt_error_rad: float | None = MAX_TILT_ERROR_RAD,
+                      speed_limits_m_s: tuple[float, float, float] | None = SPEED_LIMITS_M_S,
                       ) -> tuple[LqrController, LqrDesign]:
     """Design K at hover and refuse a loop rate at which the sampled loop is unstable.
 
@@ -98,4 +136,4 @@ def design_controller(vehicle: VehicleParams, config: ControllerConfig,
             f"control loop at {config.rate_hz:g} Hz is unstable with these Q, R and a "
             f"{tau * 1e3:g} ms motor lag (spectral radius {radius:.3f}); "
             f"it needs more than {need:.0f} Hz")
-    return LqrController(design.K, max_tilt_error_rad), design
+    return LqrController(design.K, max_tilt_error_rad, speed_limits_m_s), design
