@@ -47,9 +47,16 @@ AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
 # at full thrust against the ground). For CRASH_TIME_S (ArduPilot's 2 s) -> disarm. The
 # height bound is loose (a GPS-grade estimate can put the ground 0.8 m above home): a
 # vehicle that sits still 1 m below its reference this low cannot fly anyway.
+# Or, as low and as still, the accelerometer (low-passed like the rest) reads its push
+# more than CRASH_TILT_DEG from body up (ArduPilot's 30 deg, there of attitude error): a
+# heavy vehicle blown over at lift-off in a gusty 8 m/s wind lay at 35 deg with one rotor
+# at full speed for 8 s. Only that low: holding station against a strong wind, thrust
+# and drag together balance gravity, so the accelerometer reads the tilt as well.
 CRASH_HEIGHT_M = 1.0
 CRASH_BELOW_REF_M = 1.0
+CRASH_TILT_DEG = 30.0
 CRASH_TIME_S = 2.0
+_FELT_M_S2 = 0.5 * 9.80665     # below this the accelerometer's direction means nothing
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
 IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
 
@@ -411,8 +418,16 @@ class Commander:
             self.home_set = True
         height = estimate.position_m[2] - float(self.nav.home_m[2])
         vx, vy, vz = estimate.velocity_m_s
-        height_lp, vz_lp, vxy_lp, thrust_lp = self._low_pass(
-            t_s, (height, vz, math.hypot(vx, vy), 1.0 if thrust_share is None else thrust_share))
+        fx, fy, fz = specific_force_flu or (0.0, 0.0, 0.0)
+        height_lp, vz_lp, vxy_lp, thrust_lp, fx, fy, fz = self._low_pass(
+            t_s, (height, vz, math.hypot(vx, vy), 1.0 if thrust_share is None else thrust_share,
+                  fx, fy, fz))
+        # Without position the horizontal velocity is dead-reckoned: it drifts, and is
+        # no sign of flight.
+        drifting_ok = self.descending or vxy_lp < LANDED_VXY_M_S
+        still = abs(vz_lp) < LANDED_VZ_M_S and drifting_ok
+        if self._crashed(t_s, reference, height_lp, still, (fx, fy, fz)):
+            return
         if self.on_ground:
             # Airborne takes thrust too: a height estimate that improved during a flight
             # can put the ground 0.8 m above home, and the vehicle sitting there with the
@@ -433,12 +448,6 @@ class Commander:
         ref_on_ground = reference is not None \
             and reference.position_m[2] <= self.nav.home_m[2] + 1e-3
         down = height_lp < LANDED_HEIGHT_M or thrust_lp < LANDED_THRUST_SHARE
-        # Without position the horizontal velocity is dead-reckoned: it drifts, and is
-        # no sign of flight.
-        drifting_ok = self.descending or vxy_lp < LANDED_VXY_M_S
-        still = abs(vz_lp) < LANDED_VZ_M_S and drifting_ok
-        if self._crashed(t_s, reference, height_lp, still):
-            return
         if ref_on_ground and down and still:
             if self._still_since is None:
                 self._still_since = t_s
@@ -450,12 +459,18 @@ class Commander:
             self._still_since = None
 
 
-    def _crashed(self, t_s: float, reference, height_lp: float, still: bool) -> bool:
-        """The crash check (see CRASH_HEIGHT_M): True once it has disarmed the vehicle."""
-        below_ref = reference is not None and \
-            reference.position_m[2] - self.nav.home_m[2] - height_lp > CRASH_BELOW_REF_M
-        if not (self.settings.crash_check and still and below_ref
-                and height_lp < CRASH_HEIGHT_M):
+    def _crashed(self, t_s: float, reference, height_lp: float, still: bool,
+                 force_flu: tuple) -> bool:
+        """The crash check (see CRASH_HEIGHT_M): True once it has disarmed the vehicle.
+        force_flu: the low-passed accelerometer [m/s^2, body FLU]."""
+        fx, fy, fz = force_flu
+        felt = math.sqrt(fx * fx + fy * fy + fz * fz)
+        lying = felt > _FELT_M_S2 and fz < felt * math.cos(math.radians(CRASH_TILT_DEG))
+        below_ref = (not self.on_ground and reference is not None
+                     and reference.position_m[2] - self.nav.home_m[2] - height_lp
+                     > CRASH_BELOW_REF_M)
+        if not (self.settings.crash_check and self.armed and still
+                and height_lp < CRASH_HEIGHT_M and (lying or below_ref)):
             self._crashed_since = None
             return False
         if self._crashed_since is None:

@@ -257,6 +257,38 @@ def test_the_crash_check_leaves_a_sinking_vehicle_and_a_low_hover_alone():
     assert not any("Crash" in text for _, text in c.status)
 
 
+def _tilted_push(deg):
+    """The accelerometer of a vehicle whose push (ground or thrust and drag) comes `deg`
+    from body up, about body x [m/s^2, FLU]."""
+    return (0.0, 9.80665 * math.sin(math.radians(deg)), 9.80665 * math.cos(math.radians(deg)))
+
+
+@pytest.mark.parametrize("z, tilt_deg, crashed", [(0.02, 35.0, True), (0.02, 25.0, False),
+                                                  (3.0, 35.0, False)])
+def test_a_vehicle_lying_on_its_side_near_the_ground_is_disarmed(z, tilt_deg, crashed):
+    # GIVEN a vehicle taking off (the reference climbing from the ground: it has not
+    # left it yet, or holds 3 m), still, its accelerometer's push tilt_deg off body up
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [491.0], 0.0)
+    disarmed_at = None
+    for k in range(4 * FRAME_HZ):
+        t = 1.0 + k / FRAME_HZ
+        c.update(t, estimate(t, z=z), c.nav.advance(t), 1.2, True,
+                 specific_force_flu=_tilted_push(tilt_deg))
+        if not c.armed:
+            disarmed_at = t
+            break
+    # THEN lying 35 deg on the ground it is disarmed after CRASH_TIME_S (2 s: the filter
+    # starts on the first sample); 25 deg is not lying; and at 3 m the same reading is a
+    # vehicle holding station against a strong wind (thrust and drag balance gravity)
+    if crashed:
+        assert disarmed_at == pytest.approx(3.0, abs=FRAME_S)
+        assert "Crash detected: disarming" in [text for _, text in c.status]
+    else:
+        assert disarmed_at is None and c.armed
+
+
 # ---------------------------------------------------------------- altitude hold, offboard
 def estimate_at(t, position, velocity=(0.0, 0.0, 0.0)):
     return StateEstimate(t, tuple(position), tuple(velocity), (1.0, 0.0, 0.0, 0.0),

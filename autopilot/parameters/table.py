@@ -166,8 +166,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               "clock; 0: never (CommanderSettings.preflight_disarm_s)", "live",
               CommanderSettings.preflight_disarm_s),
     ParamSpec("FS_CRASH_CHECK", "", 0, 1,
-              "Crash check (ArduPilot's): in the air, yet still within 1 m of home for 2 s "
-              "while the reference is over 1 m above: 1 disarm, 0 off "
+              "Crash check (ArduPilot's): still within 1 m of home for 2 s, in the air "
+              "with the reference over 1 m above or lying over 30 deg: 1 disarm, 0 off "
               "(CommanderSettings.crash_check)", "live", CommanderSettings.crash_check,
               allowed=(0, 1)),
     ParamSpec("COM_OF_LOSS_T", "s", 0.0, 60.0,
