@@ -28,6 +28,7 @@ from autopilot.control.delay_lqr import DelayedLqrController, design_for_delay
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
+from autopilot.control.reset_blend import ResetBlend
 from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.failsafe import Condition
 from autopilot.links.mavlink import mavlink
@@ -94,6 +95,7 @@ class FlightCore:
         self._frame_time_s = 0.0
         self._ground_z_m = math.nan              # the height it stood at [m, local ENU]
         self._lifted = False                     # off the ground since it spooled up
+        self._reset_blend = ResetBlend()         # the reference across estimator resets
 
     def _undelayed_law(self) -> DelayedLqrController | None:
         """The law for a loop with no delay: the paper's K (None) for ``lqr``; for
@@ -143,6 +145,9 @@ class FlightCore:
         self._adapt_to_delay()
         estimate = self.estimator.estimate() if flown_on is None else flown_on
         self._estimate = estimate
+        shift = self.estimator.take_reset_shift()
+        if shift is not None and flown_on is None and self.commander.armed:
+            self._reset_blend.start(t, shift)
         self._update_commander(t, estimate, wall_s, True, frame.imu.accel_m_s2)
         self.command = self._rotor_command(t, estimate)
         self._mission_events(t)
@@ -236,12 +241,15 @@ class FlightCore:
             self._reference = None
             self._reset_laws()
             self._ground_z_m, self._lifted = estimate.position_m[2], False
+            self._reset_blend.clear()
             return _OFF
         self.armed_cycles += 1
-        ref = self._reference = self.nav.advance(t)
+        ref = self._reference = self._reset_blend.apply(
+            t, self.nav.advance(t), not self.nav.follows_estimate_horizontally)
         if ref is None or cmd.motors_idle(t):
             self._reset_laws()
             self._ground_z_m, self._lifted = estimate.position_m[2], False
+            self._reset_blend.clear()
             return self._idle
         ff = self.controller_cfg
         sp = setpoint_from_flat(ref, self.vehicle, time_s=t,

@@ -94,6 +94,11 @@ class Navigator:
             return self._source.peek(t_s)
         return self._source.flat(t_s)
 
+    @property
+    def follows_estimate_horizontally(self) -> bool:
+        """The reference's horizontal position is the estimate's (the altitude hold)."""
+        return isinstance(self._source, _HorizontalFree)
+
     def observe(self, position_m) -> None:
         """The estimated position [m ENU], every cycle (the altitude hold follows it)."""
         if isinstance(self._source, _HorizontalFree):

@@ -279,17 +279,33 @@ def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound
     assert est.estimate().healthy
 
 
-@pytest.mark.parametrize("seed", [1, 2])
-def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(seed):
+@pytest.mark.parametrize("profile, seed", [("gps", 1), ("gps", 2), ("rtk", 1)])
+def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(profile, seed):
     # GIVEN a jump that does not end, THEN after gps_reset_timeout_s of refusals the
     # filter resets to the GPS once, and is healthy again on the new position.
-    _, est, _ = fly_with_sensors("gps", seed=seed, duration_s=25.0, control_on_truth=True,
+    _, est, _ = fly_with_sensors(profile, seed=seed, duration_s=25.0, control_on_truth=True,
                                  gps_filter=_glitch(12.0, 1e9))
     assert est.gps_resets == 1
-    # refused from the first jumped fix to the one 5 s later (10 Hz): 51, then taken
+    # refused from the first jumped fix to the one 5 s later (10 Hz): 51, then taken, and
+    # the next ones too: the reset keeps the motion since the fix's time (the rtk
+    # receiver's 2 cm gate refused the fixes after a reset that set the state to the
+    # fix itself, 0.1 s behind the vehicle, and reset again 5 s later)
     assert est.stats["gps_hpos"].rejected == round(CFG.gps_reset_timeout_s * 10) + 1
     assert est.estimate().healthy
     assert est.nominal().position_m[1] > 15.0
+
+
+def test_a_reset_tells_how_far_the_estimate_jumped():
+    # GIVEN a filter at rest, WHEN the fixes jump 20 m north and stay
+    est = Ekf(CFG, G)
+    t = at_rest(est, 20.0)
+    assert est.take_reset_shift() is None
+    at_rest(est, 6.0, t0=t, fix=(LAT0 + 20.0 / 111_200.0, LON0, ALT0))
+    # THEN after the reset the flight core can take the jump (PX4's reset deltas), once
+    east, north, up = est.take_reset_shift()
+    assert est.gps_resets == 1
+    assert north == pytest.approx(20.0, abs=0.05) and abs(east) < 0.05 and up == 0.0
+    assert est.take_reset_shift() is None
 
 
 def _still(est, t0, seconds, gps_alt_m=ALT0, imu_force=(0.0, 0.0, G)):

@@ -275,26 +275,59 @@ def test_a_lost_vehicle_is_terminated_motors_off(tmp_path, fault, text):
         assert took_s == pytest.approx(0.2, abs=0.0041)
 
 
+def fault_until_disarmed(tmp_path, fault: str, timeout_s: float, duration: str = ""):
+    """Fly the circle, `--fault fault@FAULT_AT_S` (+duration: "+8" for 8 s; default it
+    lasts), wait until disarmed, and let the truth
+    run on 0.5 s: (stack, status texts since circling, where it rests and its rotor
+    speeds (`final_rest`), truth columns by name, truth rows)."""
+    with Stack(tmp_path, sim_args=["--fault", f"{fault}@{FAULT_AT_S:g}{duration}"]) as stack:
+        since = circle_until_fault(stack)
+        wait_disarmed(stack.gcs, timeout_s)
+        texts = stack.gcs.statustexts(since)
+        stack.gcs.collect(0.5)
+        where, rotors, header, rows = final_rest(stack)
+    return stack, texts, where, rotors, {name: k for k, name in enumerate(header)}, rows
+
+
 def test_a_vehicle_down_on_a_stopped_rotor_is_disarmed_by_the_crash_check(tmp_path):
     # GIVEN the circle in flight, WHEN the front rotor stops: the mixer keeps it level
     # and it comes down (spinning in yaw), the reference still at 5 m
-    with Stack(tmp_path, sim_args=["--fault", f"motor:1:0@{FAULT_AT_S:g}"]) as stack:
-        gcs = stack.gcs
-        since = circle_until_fault(stack)
-        wait_disarmed(gcs, 30.0)
-        texts = gcs.statustexts(since)
-        took_s = said_at_s(stack, "Crash detected: disarming") - FAULT_AT_S
-        gcs.collect(0.5)
-        where, rotors, header, rows = final_rest(stack)
+    stack, texts, where, rotors, col, rows = fault_until_disarmed(tmp_path, "motor:1:0", 30.0)
+    took_s = said_at_s(stack, "Crash detected: disarming") - FAULT_AT_S
     # THEN the crash check (ArduPilot's) disarms it on the ground, instead of leaving it
     # there at full thrust against the ground for the rest of the mission (measured: 40 s,
     # until the mission's own landing), and it is no termination: the motors simply stop
     print(f"motor 1 stopped: crash check disarmed {took_s:.2f} s after the fault (simulated)")
     assert "Disarmed (crash)" in texts and "Flight terminated: motors off" not in texts
-    col = {name: k for k, name in enumerate(header)}
     touchdown_s = next(row[col["time_s"]] for row in rows
                        if row[col["time_s"]] > FAULT_AT_S and row[col["up_m"]] <= 0.0)
     # on the ground, then CRASH_TIME_S (2 s) after the low-passed (0.5 s) height and
     # vertical speed say still; measured 2.9 s from touch-down
     assert 2.0 <= took_s - (touchdown_s - FAULT_AT_S) <= 4.0, (took_s, touchdown_s)
     assert where[2] == 0.0 and max(rotors) < 1.0
+
+
+def test_a_long_gps_glitch_is_flown_through_at_the_speed_limits(tmp_path):
+    # GIVEN the circle in flight, WHEN every fix jumps 20 m north for 8 s: longer than
+    # the EKF's 5 s gate, so the estimate is reset to the glitch and, when it ends, back
+    _, texts, where, _, col, rows = fault_until_disarmed(tmp_path, "gps-glitch", 120.0, "+8")
+    after = [row for row in rows if FAULT_AT_S <= row[col["time_s"]] < FAULT_AT_S + 20.0]
+    speed = max(math.hypot(r[col["v_east_m_s"]], r[col["v_north_m_s"]]) for r in after)
+    lowest = min(r[col["up_m"]] for r in after)
+    tilt = max(math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (r[col["qx"]] ** 2
+                                                        + r[col["qy"]] ** 2))))
+               for r in after)
+    land_north = 15.0
+    print(f"gps glitch 20 m for 8 s: in the 20 s after it fastest {speed:.1f} m/s, lowest "
+          f"{lowest:.2f} m, tilt {tilt:.0f} deg at most; landed "
+          f"{math.hypot(where[0], where[1] - land_north):.2f} m from the land point")
+    # THEN each reset (to the glitch after 5 s, back 5 s later) shifts the reference by
+    # its jump, which comes back at 2 m/s at most (autopilot/control/reset_blend.py): the
+    # vehicle flies the loiter's 5 m/s plus that (measured 6.9 m/s), at the loiter's tilt
+    # (27 deg; measured 29 at most), and holds its height (measured 5.00 m at the
+    # lowest). Before: 10.8 m/s, 66 deg, down to 0.26 m; before the law's speed limits
+    # too, into the ground at 11.5 m/s. The mission ends with its own landing.
+    assert speed < 5.0 + 2.0 + 0.5
+    assert tilt < 35.0 and lowest > 4.5
+    assert "Disarmed (landed)" in texts and "Disarmed (crash)" not in texts
+    assert math.hypot(where[0], where[1] - land_north) < 1.0 and where[2] == 0.0

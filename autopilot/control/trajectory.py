@@ -33,7 +33,7 @@ from autopilot.vehicle.frames import wrap_pi
 
 __all__ = [
     "FlatOutput", "Segment", "Hold", "LineTo", "Takeoff", "Land", "Circle", "PaperCircle",
-    "paper_circle_reference", "Trajectory",
+    "paper_circle_reference", "Trajectory", "smoothstep",
     "DEFAULT_ACCEL_M_S2", "DEFAULT_JERK_M_S3", "DEFAULT_YAW_RATE_RAD_S",
     "CIRCLE_START_TOLERANCE_M",
 ]
@@ -103,7 +103,7 @@ def _readonly(flat: FlatOutput) -> FlatOutput:
     return flat
 
 
-def _smoothstep(u: float) -> tuple[float, float, float, float]:
+def smoothstep(u: float) -> tuple[float, float, float, float]:
     """s(u) = 10u^3 - 15u^4 + 6u^5 and its first three derivatives, u in [0, 1]."""
     w = 1.0 - u
     u2 = u * u
@@ -145,7 +145,7 @@ class _SmoothTrapezoid:
         if t <= 0.0 or v == 0.0:
             return 0.0, 0.0, 0.0, 0.0
         if t < ramp:
-            s, ds, dds, _ = _smoothstep(t / ramp)
+            s, ds, dds, _ = smoothstep(t / ramp)
             u = t / ramp
             big_s = u * u * u * u * (2.5 - 3.0 * u + u * u)   # integral of s from 0 to u
             return v * ramp * big_s, v * s, v * ds / ramp, v * dds / (ramp * ramp)
@@ -155,7 +155,7 @@ class _SmoothTrapezoid:
         td = self.duration_s - t
         if td > 0.0:
             u = td / ramp
-            s, ds, dds, _ = _smoothstep(u)
+            s, ds, dds, _ = smoothstep(u)
             big_s = u * u * u * u * (2.5 - 3.0 * u + u * u)
             return (self.distance - v * ramp * big_s, v * s, -v * ds / ramp,
                     v * dds / (ramp * ramp))
@@ -219,7 +219,7 @@ class _Yaw:
             return self.start, 0.0
         if t >= self.duration_s:
             return self.start + self.delta, 0.0
-        s, ds, _, _ = _smoothstep(t / self.duration_s)
+        s, ds, _, _ = smoothstep(t / self.duration_s)
         return self.start + self.delta * s, self.delta * ds / self.duration_s
 
     @property
@@ -444,7 +444,7 @@ class Circle:
         ax, ay = -r * al * s - r * w * w * c, r * al * c - r * w * w * s
         jx, jy = -tang * s + rad * c, tang * c + rad * s
         if t < self.ramp_s and self._offset != (0.0, 0.0):
-            f, df, ddf, dddf = _smoothstep(t / self.ramp_s)
+            f, df, ddf, dddf = smoothstep(t / self.ramp_s)
             k = 1.0 / self.ramp_s
             (ox, oy) = self._offset
             px, py = px + ox * (1.0 - f), py + oy * (1.0 - f)

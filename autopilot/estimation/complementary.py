@@ -232,6 +232,10 @@ class ComplementaryEstimator:
         self._q = euler_to_quat(roll, pitch, yaw + step)
 
     # -- output ----------------------------------------------------------------------
+    def take_reset_shift(self) -> None:
+        """Position resets since the last call: this filter makes none (the EKF's API)."""
+        return None
+
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:
         """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
         sample's time): see `SensorHealth`. No gates here: once initialised, every

@@ -211,6 +211,7 @@ class Ekf:
         self._height_rejected_since_s: float | None = None   # GPS and baro heights both
         self.gps_resets = 0
         self.height_resets = 0
+        self._reset_shift = [0.0, 0.0, 0.0]   # position jumps by resets, not yet taken [m]
         self.stats = {k: FusionStats() for k in ("gps_hpos", "gps_vpos", "gps_vel", "baro", "mag")}
 
     # -- inspection ------------------------------------------------------------------
@@ -460,14 +461,14 @@ class Ekf:
             if self._rejecting_since_s is None:
                 self._rejecting_since_s = t
             if t - self._rejecting_since_s >= c.gps_reset_timeout_s - 1e-9:
-                self._reset_horizontal(z, v_then, fix, sh2)
+                self._reset_horizontal(z, p_then, v_then, d, fix, sh2)
         if self._fuse_group("gps_vpos", rows[2:], c.gps_gate_sigma):
             self._height_rejected_since_s = None
         else:
             if self._height_rejected_since_s is None:
                 self._height_rejected_since_s = t
             if t - self._height_rejected_since_s >= c.gps_reset_timeout_s - 1e-9:
-                self._reset_vertical(z, v_then, fix, sv2)
+                self._reset_vertical(z, p_then, v_then, d, fix, sv2)
 
     def _fuse_gps_velocity(self, t_meas: float, fix: GpsFix) -> None:
         _, v_then = self._delayed(t_meas)
@@ -484,14 +485,25 @@ class Ekf:
             rows.append((h, fix.velocity_enu_m_s[i] - v_then[i], r))
         self._fuse_group("gps_vel", rows, self.config.gps_gate_sigma)
 
-    def _reset_horizontal(self, z, v_then, fix: GpsFix, sh2: float) -> None:
+    def _jump(self, i: int, z, p_then, v_then, d: float, fix: GpsFix) -> None:
+        """Axis i of the state, now and buffered, moved so that it agrees with the fix
+        (position less its bias state, and velocity) taken `d` s ago: by the jump then,
+        and by the velocity's jump over the d s since. Not set to the fix itself: that is
+        where the vehicle was, and the state then sat the delay's distance behind (v x
+        0.1 s = 0.5 m at 5 m/s), and the next fixes were refused for another 5 s."""
+        dv = fix.velocity_enu_m_s[i] - v_then[i]
+        dp = z[i] - self._bgps[i] - p_then[i] + dv * d
+        self._p[i] += dp
+        self._v[i] += dv
+        self._correction[i] += dp
+        self._correction[3 + i] += dv
+        self._reset_shift[i] += dp
+
+    def _reset_horizontal(self, z, p_then, v_then, d: float, fix: GpsFix, sh2: float) -> None:
         """Jump to the GPS after it was refused too long (EKF2 does the same): the
         estimate, not the receiver, is then the more likely to be wrong."""
         for i in range(2):
-            self._correction[i] += z[i] - self._bgps[i] - self._p[i]
-            self._p[i] = z[i] - self._bgps[i]
-            self._v[i] = fix.velocity_enu_m_s[i]
-            self._correction[3 + i] += fix.velocity_enu_m_s[i] - v_then[i]
+            self._jump(i, z, p_then, v_then, d, fix)
         for i in (0, 1, 3, 4):
             self.P[i, :] = self.P[:, i] = 0.0
         self.P[0, 0] = self.P[1, 1] = sh2
@@ -500,13 +512,10 @@ class Ekf:
         self._rejecting_since_s = None
         self._last_position_fusion_s = self._time_s
 
-    def _reset_vertical(self, z, v_then, fix: GpsFix, sv2: float) -> None:
+    def _reset_vertical(self, z, p_then, v_then, d: float, fix: GpsFix, sv2: float) -> None:
         """Jump to the GPS height and climb rate after it and the barometer were both
         refused too long, and take the baro bias that makes the barometer agree."""
-        self._correction[2] += z[2] - self._bgps[2] - self._p[2]
-        self._p[2] = z[2] - self._bgps[2]
-        self._v[2] = fix.velocity_enu_m_s[2]
-        self._correction[5] += fix.velocity_enu_m_s[2] - v_then[2]
+        self._jump(2, z, p_then, v_then, d, fix)
         baro = self._last_baro
         if baro is not None:
             self._bbaro = baro.altitude_m - self.origin[2] - self._p[2]
@@ -556,6 +565,14 @@ class Ekf:
         self._fuse_group("mag", [(h, y, sigma * sigma)], self.config.mag_gate_sigma)
 
     # -- output --------------------------------------------------------------------------
+    def take_reset_shift(self) -> tuple[float, float, float] | None:
+        """How far the resets since the last call moved the position estimate [m, ENU]
+        (None: none). The flight core shifts its reference by it (PX4's reset deltas)."""
+        if self._reset_shift == [0.0, 0.0, 0.0]:
+            return None
+        shift, self._reset_shift = tuple(self._reset_shift), [0.0, 0.0, 0.0]
+        return shift
+
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:
         """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
         sample's time): see `SensorHealth`. The GPS counts as used while all three of
