@@ -469,8 +469,11 @@ class Commander:
         below_ref = (not self.on_ground and reference is not None
                      and reference.position_m[2] - self.nav.home_m[2] - height_lp
                      > CRASH_BELOW_REF_M)
+        # (idling on the ground, landed, it is not flown: a landing in a 10 m/s wind
+        # froze the vehicle at its 30 deg of tilt in the simulator, a false "crash")
         if not (self.settings.crash_check and self.armed and still
-                and height_lp < CRASH_HEIGHT_M and (lying or below_ref)):
+                and height_lp < CRASH_HEIGHT_M and (lying or below_ref)
+                and not self.motors_idle(t_s)):
             self._crashed_since = None
             return False
         if self._crashed_since is None:

@@ -43,6 +43,14 @@ liveness and so a wall-clock matter):
   level, and the vehicle lay at 96 deg with its rotors at full speed). PX4 guards this with
   the circuit breaker CBRK_FLIGHTTERM (off by default there); here it is on, since the
   simulator cannot be hurt and a tumbling vehicle under power is the worst outcome.
+  (The accelerometer's tilt is no sign in flight when drag is large: holding station
+  in a strong wind, thrust and drag together balance gravity. Beyond 60 deg it is,
+  since holding that tilt takes twice the weight in thrust.)
+- yaw spin (ours: neither PX4 nor ArduPilot acts on it): in the air, the body yaw rate
+  beyond ``YAW_SPIN_RAD_S`` for ``YAW_SPIN_S`` -> Land. The mixer gives yaw up first, so
+  a rotor that lost half its thrust spins the vehicle up slowly (measured: 19 rad/s
+  20 s after, 35 after 25 s); at the gyros' 35 rad/s (2000 deg/s) range the attitude
+  estimate is lost and it tumbled from 5 m. No flight asks for more than a few rad/s.
 """
 from __future__ import annotations
 
@@ -54,9 +62,11 @@ from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 
 __all__ = ["Action", "Condition", "FailsafeSettings", "Situation", "Trigger",
-           "FailsafeMonitor", "IMU_LOSS_S"]
+           "FailsafeMonitor", "IMU_LOSS_S", "YAW_SPIN_RAD_S", "YAW_SPIN_S"]
 
 IMU_LOSS_S = 0.2      # no finite IMU sample this long: the attitude is unknown [s]
+YAW_SPIN_RAD_S = 10.0  # yaw rate beyond this in the air is a spin [rad/s]: the gyros end
+YAW_SPIN_S = 1.0       # at 35, the law never asks for more than ~1; for this long [s]
 _FELT_G_M_S2 = 0.5 * 9.80665   # below this the accelerometer's direction means nothing
 BATTERY_CONFIRM_S = 1.0   # a battery level counts once every reading has been at or
                           # below it this long [s]: one bad sample (0 %) must not latch
@@ -83,6 +93,7 @@ class Condition(enum.Enum):
     GEOFENCE = "geofence breached"
     ESTIMATOR = "estimator failed"
     ATTITUDE = "attitude failure"
+    YAW_SPIN = "yaw spin"
 
 
 @dataclass(frozen=True)
@@ -205,6 +216,10 @@ class FailsafeMonitor:
         self._geofence(s, triggers, position_finite)
         if attitude_known:
             self._attitude(s, triggers)
+            spin = est.rates_rad_s[2]
+            self._hold(Condition.YAW_SPIN, s.in_air and abs(spin) > YAW_SPIN_RAD_S, s,
+                       triggers, Action.LAND, mavlink.MAV_SEVERITY_CRITICAL,
+                       f"Yaw spin: {spin:.0f} rad/s, landing", YAW_SPIN_S)
         new = self.active - before
         self.regained = [c for c in (Condition.DATALINK, Condition.POSITION)
                          if c in before and c not in self.active]

@@ -169,6 +169,30 @@ def test_roll_or_pitch_beyond_60_deg_for_0_3_s_terminates(axis):
     assert trigger.text == f"Attitude failure: {('roll', 'pitch')[axis]} 61 deg, terminating"
 
 
+def spinning(t, yaw_rate_rad_s):
+    return StateEstimate(t, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0),
+                         (0.0, 0.0, 0.0), (0.0, 0.0, yaw_rate_rad_s), True)
+
+
+@pytest.mark.parametrize("rate, in_air, lands", [(-12.0, True, True), (9.0, True, False),
+                                                  (12.0, False, False)])
+def test_a_yaw_spin_in_the_air_lands_before_the_gyros_run_out(rate, in_air, lands):
+    # GIVEN a vehicle spinning at `rate` about its yaw axis for 2 s (a rotor that lost
+    # half its thrust: the mixer gives yaw up first)
+    from autopilot.failsafe import YAW_SPIN_S
+    m = FailsafeMonitor()
+    seen = run(m, 0.0, 2.0, est_at=lambda t: spinning(t, rate), in_air=in_air)
+    # THEN beyond 10 rad/s in the air it lands after YAW_SPIN_S (1 s), said; below it, or
+    # on the ground, nothing
+    if not lands:
+        assert seen == []
+        return
+    (t, trigger), = seen
+    assert t == pytest.approx(YAW_SPIN_S, abs=DT / 2)
+    assert (trigger.condition, trigger.action) == (Condition.YAW_SPIN, Action.LAND)
+    assert trigger.text == "Yaw spin: -12 rad/s, landing"
+
+
 def test_a_vehicle_on_its_side_is_seen_by_the_accelerometer_when_the_estimate_is_wrong():
     # GIVEN an armed vehicle whose estimate says level (its gyros saturated in a tumble)
     # while the accelerometer feels gravity along body +y: it lies on its side

@@ -331,3 +331,4 @@ def test_a_long_gps_glitch_is_flown_through_at_the_speed_limits(tmp_path):
     assert tilt < 35.0 and lowest > 4.5
     assert "Disarmed (landed)" in texts and "Disarmed (crash)" not in texts
     assert math.hypot(where[0], where[1] - land_north) < 1.0 and where[2] == 0.0
+
