@@ -57,6 +57,7 @@ CRASH_BELOW_REF_M = 1.0
 CRASH_TILT_DEG = 30.0
 CRASH_TIME_S = 2.0
 _FELT_M_S2 = 0.5 * 9.80665     # below this the accelerometer's direction means nothing
+_COS_CRASH_TILT = math.cos(math.radians(CRASH_TILT_DEG))
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
 IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
 
@@ -463,17 +464,19 @@ class Commander:
                  force_flu: tuple) -> bool:
         """The crash check (see CRASH_HEIGHT_M): True once it has disarmed the vehicle.
         force_flu: the low-passed accelerometer [m/s^2, body FLU]."""
+        if not (self.settings.crash_check and self.armed and still
+                and height_lp < CRASH_HEIGHT_M):
+            self._crashed_since = None
+            return False
         fx, fy, fz = force_flu
         felt = math.sqrt(fx * fx + fy * fy + fz * fz)
-        lying = felt > _FELT_M_S2 and fz < felt * math.cos(math.radians(CRASH_TILT_DEG))
+        lying = felt > _FELT_M_S2 and fz < felt * _COS_CRASH_TILT
         below_ref = (not self.on_ground and reference is not None
                      and reference.position_m[2] - self.nav.home_m[2] - height_lp
                      > CRASH_BELOW_REF_M)
         # (idling on the ground, landed, it is not flown: a landing in a 10 m/s wind
         # froze the vehicle at its 30 deg of tilt in the simulator, a false "crash")
-        if not (self.settings.crash_check and self.armed and still
-                and height_lp < CRASH_HEIGHT_M and (lying or below_ref)
-                and not self.motors_idle(t_s)):
+        if not ((lying or below_ref) and not self.motors_idle(t_s)):
             self._crashed_since = None
             return False
         if self._crashed_since is None:

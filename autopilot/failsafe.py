@@ -217,9 +217,10 @@ class FailsafeMonitor:
         if attitude_known:
             self._attitude(s, triggers)
             spin = est.rates_rad_s[2]
-            self._hold(Condition.YAW_SPIN, s.in_air and abs(spin) > YAW_SPIN_RAD_S, s,
-                       triggers, Action.LAND, mavlink.MAV_SEVERITY_CRITICAL,
-                       f"Yaw spin: {spin:.0f} rad/s, landing", YAW_SPIN_S)
+            spinning = s.in_air and abs(spin) > YAW_SPIN_RAD_S
+            self._hold(Condition.YAW_SPIN, spinning, s, triggers, Action.LAND,
+                       mavlink.MAV_SEVERITY_CRITICAL,
+                       f"Yaw spin: {spin:.0f} rad/s, landing" if spinning else "", YAW_SPIN_S)
         new = self.active - before
         self.regained = [c for c in (Condition.DATALINK, Condition.POSITION)
                          if c in before and c not in self.active]

@@ -69,8 +69,10 @@ class ResetBlend:
         """`ref` with the shifts at `t_s` and their rates added (itself when none is
         left). horizontal False: the vertical part only (a reference that takes its
         horizontal position from the estimate jumps with it already)."""
-        self._blends = [b for b in self._blends if t_s < b[1] + b[2]]
         if ref is None or not self._blends:
+            return ref
+        self._blends = [b for b in self._blends if t_s < b[1] + b[2]]
+        if not self._blends:
             return ref
         p, v, a, j = (ref.position_m.copy(), ref.velocity_m_s.copy(),
                       ref.acceleration_m_s2.copy(), ref.jerk_m_s3.copy())
