@@ -374,7 +374,8 @@ class Commander:
                thrust_share: float | None = None, setpoints_streaming: bool = False,
                wall_s: float = 0.0, gcs_heard_wall_s: float | None = None,
                imu_valid: bool = True, battery_remaining: float | None = None,
-               specific_force_flu: tuple | None = None) -> None:
+               specific_force_flu: tuple | None = None,
+               rotor_at_max: int | None = None) -> None:
         """Failsafes, landed detection, auto-disarm, offboard loss, end of takeoff.
 
         reference: the reference flown last (FlatOutput or None; the flight core gives
@@ -388,14 +389,16 @@ class Commander:
         last came (None: never) [s]; imu_valid: this frame carried a finite IMU sample;
         battery_remaining: the newest charge reading [0..1] (None: none);
         specific_force_flu: this frame's accelerometer [m/s^2, body FLU]: the failsafes'
-        inputs (`autopilot.failsafe`)."""
+        inputs (`autopilot.failsafe`).
+        rotor_at_max: the one rotor (1..4) the last mix held at its maximum alone.
+        """
         self._estimate = estimate
         self._streaming = setpoints_streaming
         situation = Situation(t_s, wall_s, gcs_heard_wall_s, self.armed,
                               self.armed and not self.on_ground,
                               self.mode is FlightMode.AUTO_MISSION, imu_valid, estimate,
                               tuple(self.nav.home_m) if self.home_set else None,
-                              battery_remaining, specific_force_flu)
+                              battery_remaining, specific_force_flu, rotor_at_max)
         for trigger in self.failsafe.update(situation):
             self._act(trigger, t_s)
         for condition in self.failsafe.regained:   # said; the action in force goes on

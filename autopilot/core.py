@@ -231,7 +231,14 @@ class FlightCore:
                    float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming,
                    wall_s, self._gcs_heard_wall_s, imu_valid,
                    None if self._battery is None else self._battery.remaining_frac,
-                   specific_force_flu)
+                   specific_force_flu, None if mix is None else self._rotor_at_max(mix))
+
+    def _rotor_at_max(self, mix) -> int | None:
+        """The one rotor (1..4) `mix` holds at its maximum speed while the others are
+        below it; None when none is, or more (a full-power climb pins them together)."""
+        w_max = self.mixer.omega_max_rad_s - 1e-6
+        at_max = [i for i, w in enumerate(mix.omega_rad_s.tolist()) if w >= w_max]
+        return at_max[0] + 1 if len(at_max) == 1 else None
 
     def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
         cmd = self.commander

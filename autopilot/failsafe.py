@@ -46,6 +46,11 @@ liveness and so a wall-clock matter):
   (The accelerometer's tilt is no sign in flight when drag is large: holding station
   in a strong wind, thrust and drag together balance gravity. Beyond 60 deg it is,
   since holding that tilt takes twice the weight in thrust.)
+- actuator (ours, after ArduPilot's thrust-loss check, which only warns): in the air,
+  one rotor held at its maximum speed by the mixer while the other three are below it,
+  for ``ACTUATOR_S`` -> Land, kept until disarmed. A rotor that lost thrust is asked
+  for more until it is pinned there; a healthy vehicle pins all of them together (a
+  climb) or one for a moment (a 10 m/s wind: 1 s at most, measured).
 - yaw spin (ours: neither PX4 nor ArduPilot acts on it): in the air, the body yaw rate
   beyond ``YAW_SPIN_RAD_S`` for ``YAW_SPIN_S`` -> Land. The mixer gives yaw up first, so
   a rotor that lost half its thrust spins the vehicle up slowly (measured: 19 rad/s
@@ -62,11 +67,13 @@ from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 
 __all__ = ["Action", "Condition", "FailsafeSettings", "Situation", "Trigger",
-           "FailsafeMonitor", "IMU_LOSS_S", "YAW_SPIN_RAD_S", "YAW_SPIN_S"]
+           "FailsafeMonitor", "IMU_LOSS_S", "YAW_SPIN_RAD_S", "YAW_SPIN_S", "ACTUATOR_S"]
 
 IMU_LOSS_S = 0.2      # no finite IMU sample this long: the attitude is unknown [s]
 YAW_SPIN_RAD_S = 10.0  # yaw rate beyond this in the air is a spin [rad/s]: the gyros end
 YAW_SPIN_S = 1.0       # at 35, the law never asks for more than ~1; for this long [s]
+ACTUATOR_S = 3.0       # one rotor held at its maximum alone this long in the air [s]:
+                       # a 10 m/s wind pinned a healthy one for 1 s
 _FELT_G_M_S2 = 0.5 * 9.80665   # below this the accelerometer's direction means nothing
 BATTERY_CONFIRM_S = 1.0   # a battery level counts once every reading has been at or
                           # below it this long [s]: one bad sample (0 %) must not latch
@@ -94,6 +101,7 @@ class Condition(enum.Enum):
     ESTIMATOR = "estimator failed"
     ATTITUDE = "attitude failure"
     YAW_SPIN = "yaw spin"
+    ACTUATOR = "actuator at its limit"
 
 
 @dataclass(frozen=True)
@@ -145,6 +153,8 @@ class Situation:
     home_m: tuple | None
     battery_remaining: float | None
     specific_force_flu: tuple | None = None   # the frame's accelerometer [m/s^2, body FLU]
+    rotor_at_max: int | None = None   # the one rotor (1..4) the mixer holds at its
+                                      # maximum speed while the others are below (None)
 
 
 @dataclass(frozen=True)
@@ -216,6 +226,14 @@ class FailsafeMonitor:
         self._geofence(s, triggers, position_finite)
         if attitude_known:
             self._attitude(s, triggers)
+            # kept for the flight once it holds: a failed rotor does not heal, and the
+            # landing's own manoeuvres unpin it now and then
+            rotor = s.rotor_at_max
+            pinned = s.in_air and rotor is not None
+            self._hold(Condition.ACTUATOR,
+                       pinned or (s.armed and Condition.ACTUATOR in self.active), s,
+                       triggers, Action.LAND, mavlink.MAV_SEVERITY_CRITICAL,
+                       f"Motor {rotor} at its limit: landing" if pinned else "", ACTUATOR_S)
             spin = est.rates_rad_s[2]
             spinning = s.in_air and abs(spin) > YAW_SPIN_RAD_S
             self._hold(Condition.YAW_SPIN, spinning, s, triggers, Action.LAND,

@@ -193,6 +193,32 @@ def test_a_yaw_spin_in_the_air_lands_before_the_gyros_run_out(rate, in_air, land
     assert trigger.text == "Yaw spin: -12 rad/s, landing"
 
 
+def test_one_rotor_pinned_at_its_maximum_for_3_s_in_the_air_lands_and_stays_so():
+    from autopilot.failsafe import ACTUATOR_S
+
+    def frames(m, t0, t1, rotor, in_air=True):
+        seen = []
+        for k in range(round((t1 - t0) / DT)):
+            t = t0 + k * DT
+            sit = dataclasses.replace(situation(t, in_air=in_air), rotor_at_max=rotor)
+            seen += [(t, tr) for tr in m.update(sit)]
+        return seen
+    # GIVEN rotor 2 pinned for 2.9 s, a frame unpinned, then pinned again
+    m = FailsafeMonitor()
+    assert frames(m, 0.0, 2.9, 2) == [] and frames(m, 2.9, 2.9 + DT, None) == []
+    # THEN the timer restarted: it lands ACTUATOR_S (3 s) after the second pinning, said
+    (t, trigger), = frames(m, 3.0, 7.0, 2)
+    assert t == pytest.approx(3.0 + ACTUATOR_S, abs=DT / 2)
+    assert (trigger.condition, trigger.action) == (Condition.ACTUATOR, Action.LAND)
+    assert trigger.text == "Motor 2 at its limit: landing"
+    # AND it is kept while armed (unpinned by the landing's manoeuvres: no second text)
+    assert frames(m, 7.0, 8.0, None) == [] and Condition.ACTUATOR in m.active
+    assert frames(m, 8.0, 12.0, 2) == []
+    # AND on the ground, or with several rotors at their maximum (None), nothing
+    m = FailsafeMonitor()
+    assert frames(m, 0.0, 4.0, 3, in_air=False) == [] and frames(m, 4.0, 8.0, None) == []
+
+
 def test_a_vehicle_on_its_side_is_seen_by_the_accelerometer_when_the_estimate_is_wrong():
     # GIVEN an armed vehicle whose estimate says level (its gyros saturated in a tumble)
     # while the accelerometer feels gravity along body +y: it lies on its side

@@ -332,3 +332,25 @@ def test_a_long_gps_glitch_is_flown_through_at_the_speed_limits(tmp_path):
     assert "Disarmed (landed)" in texts and "Disarmed (crash)" not in texts
     assert math.hypot(where[0], where[1] - land_north) < 1.0 and where[2] == 0.0
 
+
+
+def test_a_rotor_at_half_thrust_is_seen_at_its_limit_and_the_vehicle_lands(tmp_path):
+    # GIVEN the circle in flight, WHEN rotor 2 gives half its thrust: the mixer asks it
+    # for more until it is pinned at its maximum speed, the other three below theirs
+    # (measured before: on this 5 m/s loiter the vehicle lost roll and pitch 4.5 s later,
+    # 61 deg, and hit the ground at 6.4 m/s; on make run's circle it spun up past the
+    # gyros' range instead)
+    stack, texts, where, rotors, col, rows = fault_until_disarmed(tmp_path, "motor:2:0.5",
+                                                                 120.0)
+    said_s = said_at_s(stack, "Motor 2 at its limit: landing") - FAULT_AT_S
+    after = [r for r in rows if r[col["time_s"]] >= FAULT_AT_S]
+    tilt = max(math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (r[col["qx"]] ** 2
+                                                        + r[col["qy"]] ** 2))))
+               for r in after)
+    print(f"rotor 2 at half thrust: 'at its limit' {said_s:.2f} s after, landed; "
+          f"tilt {tilt:.0f} deg at most")
+    # THEN after ACTUATOR_S (3 s) pinned it lands (the first command after the fault
+    # pins it: within a frame or two), and lands as a landing does, level
+    assert 3.0 <= said_s <= 3.1
+    assert "Disarmed (landed)" in texts and "Flight terminated: motors off" not in texts
+    assert tilt < 45.0 and where[2] == 0.0 and max(rotors) < 1.0
