@@ -15,7 +15,8 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot.failsafe import Action, Condition, FailsafeMonitor, FailsafeSettings, Situation
+from autopilot.failsafe import (FELT_M_S2, Action, Condition, FailsafeMonitor,
+                                FailsafeSettings, Situation)
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode, mode_from_custom
@@ -56,7 +57,6 @@ CRASH_HEIGHT_M = 1.0
 CRASH_BELOW_REF_M = 1.0
 CRASH_TILT_DEG = 30.0
 CRASH_TIME_S = 2.0
-_FELT_M_S2 = 0.5 * 9.80665     # below this the accelerometer's direction means nothing
 _COS_CRASH_TILT = math.cos(math.radians(CRASH_TILT_DEG))
 IDLE_LOOKAHEAD_S = 0.5         # a reference climbing more than ...
 IDLE_CLIMB_M = 0.01            # ... this within that time ends idling
@@ -113,7 +113,7 @@ class Commander:
         self.status = deque(maxlen=32)     # (MAV_SEVERITY, text) for STATUSTEXT
         self._estimate: StateEstimate | None = None
         self._still_since: float | None = None
-        self._filtered = None              # low-passed (height, vz, horizontal speed)
+        self._filtered = None              # low-passed (height, vz, speed, thrust, accel)
         self._filter_time: float | None = None
         self._landed_at: float | None = None
         self._crashed_since: float | None = None   # when the crash check's conditions began
@@ -473,7 +473,7 @@ class Commander:
             return False
         fx, fy, fz = force_flu
         felt = math.sqrt(fx * fx + fy * fy + fz * fz)
-        lying = felt > _FELT_M_S2 and fz < felt * _COS_CRASH_TILT
+        lying = felt > FELT_M_S2 and fz < felt * _COS_CRASH_TILT
         below_ref = (not self.on_ground and reference is not None
                      and reference.position_m[2] - self.nav.home_m[2] - height_lp
                      > CRASH_BELOW_REF_M)

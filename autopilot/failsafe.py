@@ -67,14 +67,15 @@ from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
 
 __all__ = ["Action", "Condition", "FailsafeSettings", "Situation", "Trigger",
-           "FailsafeMonitor", "IMU_LOSS_S", "YAW_SPIN_RAD_S", "YAW_SPIN_S", "ACTUATOR_S"]
+           "FailsafeMonitor", "IMU_LOSS_S", "YAW_SPIN_RAD_S", "YAW_SPIN_S", "ACTUATOR_S",
+           "FELT_M_S2"]
 
 IMU_LOSS_S = 0.2      # no finite IMU sample this long: the attitude is unknown [s]
 YAW_SPIN_RAD_S = 10.0  # yaw rate beyond this in the air is a spin [rad/s]: the gyros end
 YAW_SPIN_S = 1.0       # at 35, the law never asks for more than ~1; for this long [s]
 ACTUATOR_S = 3.0       # one rotor held at its maximum alone this long in the air [s]:
                        # a 10 m/s wind pinned a healthy one for 1 s
-_FELT_G_M_S2 = 0.5 * 9.80665   # below this the accelerometer's direction means nothing
+FELT_M_S2 = 0.5 * 9.80665   # below this the accelerometer's direction means nothing
 BATTERY_CONFIRM_S = 1.0   # a battery level counts once every reading has been at or
                           # below it this long [s]: one bad sample (0 %) must not latch
 
@@ -348,7 +349,7 @@ class FailsafeMonitor:
         roll, pitch, _ = s.estimate.euler_rad
         angles = [("roll", roll, ""), ("pitch", pitch, "")]
         f = s.specific_force_flu
-        if f is not None and math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) > _FELT_G_M_S2:
+        if f is not None and math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2) > FELT_M_S2:
             # tilt from the gravity the accelerometer feels (FLU: at rest f = +g body up)
             angles += [("roll", math.atan2(f[1], f[2]), " (accel)"),
                        ("pitch", math.atan2(-f[0], math.hypot(f[1], f[2])), " (accel)")]
