@@ -24,7 +24,8 @@ from autopilot.commander import Commander
 from autopilot.config import ConfigError
 from autopilot.control.config import ControllerConfig
 from autopilot.control.delay_adaptation import DelayAdaptation
-from autopilot.control.delay_lqr import DelayedLqrController, design_for_delay
+from autopilot.control.delay_lqr import (MAX_DELAY_FRAMES, DelayedLqrController,
+                                         design_for_delay)
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
@@ -62,7 +63,8 @@ class FlightCore:
             from autopilot.control.pid_cascade import (PidCascadeController, derive_gains,
                                                        gains_for_delay)
         self.delay = DelayAdaptation(vehicle, controller,
-                                     gains_for_delay if pid else design_for_delay)
+                                     gains_for_delay if pid else design_for_delay,
+                                     "PID" if pid else "LQR")
         # The baseline cascade (--controller pid) flies instead of any LQR
         self.pid = PidCascadeController(vehicle, derive_gains(vehicle, controller.rate_hz)) \
             if pid else None
@@ -161,9 +163,16 @@ class FlightCore:
 
     def _judge_control(self) -> None:
         """The pre-arm check of the law against the delays measured."""
-        delayed = self.delayed
-        self.commander.control_fitness(
-            self.delay.unfit(delayed is None or delayed.design.robust))
+        delayed, unfit = self.delayed, None
+        if self.pid is not None:
+            # Its procedure keeps every loop's margins at any delay (tests/
+            # test_pid_cascade.py), but 100 ms late its position loop is 0.11 rad/s: no
+            # law takes off beyond what the LQR's designs go to
+            if self.delay.range_frames[1] > MAX_DELAY_FRAMES:
+                unfit = "loop delay too long for the PID"
+        elif delayed is not None and not delayed.design.robust:
+            unfit = "no stable LQR for the loop delay"
+        self.commander.control_fitness(self.delay.unfit(unfit))
 
     def _adapt_to_delay(self) -> None:
         """Fly a design that finished on the worker, and start one the delays ask for."""
@@ -192,9 +201,13 @@ class FlightCore:
             old, self.pid = self.pid, PidCascadeController(self.vehicle, gains)
             # the integrators carry over: what they hold is the world's, not the gains'
             self.pid.vel_int, self.pid.rate_int = list(old.vel_int), list(old.rate_int)
-            self.status.append((mavlink.MAV_SEVERITY_WARNING,
-                                f"Loop delay {lo * period_ms:.0f}-{hi * period_ms:.0f} ms: "
-                                f"PID for {hi * period_ms:.0f} ms"))
+            text = f"Loop delay {lo * period_ms:.0f}-{hi * period_ms:.0f} ms: "
+            if hi <= MAX_DELAY_FRAMES:
+                self.status.append((mavlink.MAV_SEVERITY_WARNING,
+                                    text + f"PID for {hi * period_ms:.0f} ms"))
+            else:   # (flown all the same, margins kept; arming is refused)
+                self.status.append((mavlink.MAV_SEVERITY_CRITICAL,
+                                    text + f"PID for {hi * period_ms:.0f} ms, too slow to fly"))
             return
         if design is None:
             self.delayed = self._undelayed_law()

@@ -82,9 +82,10 @@ def test_a_lossy_lockstep_link_flies_the_loss_free_flight_byte_for_byte(tmp_path
     print(f"lossy lockstep: {found.group(0)}; {rows} truth rows, identical")
 
 
-@pytest.mark.parametrize("delay", ["5:2", "20:10"])
-def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay):
-    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", delay]) as stack:
+@pytest.mark.parametrize("delay, law", [("5:2", "lqr"), ("20:10", "lqr"), ("20:10", "pid")])
+def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay, law):
+    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", delay],
+               autopilot_args=["--controller", law]) as stack:
         fly(stack, 120.0)
         header, rows = read_truth(stack.truth_path)
         log = stack.log("autopilot")
@@ -96,7 +97,8 @@ def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay
     # of a stale answer to 0); the shortest can be less: frames a burst skipped count
     # as a delay of that many frames
     d, j = (float(v) for v in delay.split(":"))
-    ranges = [(int(a), int(b)) for a, b in re.findall(r"Loop delay (\d+)-(\d+) ms: LQR", log)]
+    ranges = [(int(a), int(b)) for a, b in re.findall(
+        rf"Loop delay (\d+)-(\d+) ms: {law.upper()}", log)]
     assert ranges, log[-2000:]
     assert max(b for _, b in ranges) >= 2 * (d - j), ranges
     assert all(a <= b <= 2 * (d + j) + 4 + 4 + 2 for a, b in ranges), ranges
@@ -104,7 +106,7 @@ def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay
     worst = max(tilt_deg(r) for r in table)
     last = table[-1]
     off = math.hypot(last["east_m"], last["north_m"] - 10.0)
-    print(f"late link ({delay} ms each way, real time): loop delays measured "
+    print(f"late link ({delay} ms each way, real time, {law}): loop delays measured "
           f"{min(a for a, _ in ranges)}-{max(b for _, b in ranges)} ms; largest tilt "
           f"{worst:.1f} deg, landed {off:.2f} m from the land point")
     # Level flight leans ~5 deg at this speed; lost control is tens of degrees
@@ -112,10 +114,17 @@ def test_a_late_real_time_link_flies_the_mission_level_and_lands(tmp_path, delay
     assert off < 1.0 and last["up_m"] == 0.0
 
 
-def test_a_link_too_late_for_any_design_is_refused_at_arming(tmp_path):
+@pytest.mark.parametrize("law, reason, seen", [
+    ("lqr", "no stable LQR for the loop delay", "Loop delay 200-200 ms: no stable LQR"),
+    # the PID's tune keeps its margins this late, but its position loop is 0.06 rad/s
+    # (flown before the refusal: 30 m off the circle, the rotors saturated 80 % of the time)
+    ("pid", "loop delay too long for the PID",
+     "Loop delay 200-200 ms: PID for 200 ms, too slow to fly")])
+def test_a_link_too_late_for_any_design_is_refused_at_arming(tmp_path, law, reason, seen):
     # GIVEN a real-time link 100 ms late each way: 200 ms round trip, beyond the 100 ms
-    # (25 frames) the delay designs go to
-    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", "100"]) as stack:
+    # (25 frames) the delay designs go to, and the paper's LQR or the PID cascade
+    with Stack(tmp_path, sim_args=["--speed", "1", "--link-delay-ms", "100"],
+               autopilot_args=["--controller", law]) as stack:
         gcs = stack.gcs
         stack.wait_healthy(60.0)
         assert gcs.upload(MISSION) == M.MAV_MISSION_ACCEPTED
@@ -132,9 +141,9 @@ def test_a_link_too_late_for_any_design_is_refused_at_arming(tmp_path):
         log = stack.log("autopilot")
     # THEN every time it is refused, for now (TEMPORARILY_REJECTED), and the reason said
     assert results and set(results) == {M.MAV_RESULT_TEMPORARILY_REJECTED}, results
-    assert "Arming denied: no stable LQR for the loop delay" in texts, texts
-    assert "Loop delay 200-200 ms: no stable LQR" in log, log[-2000:]
+    assert f"Arming denied: {reason}" in texts, texts
+    assert seen in log, log[-2000:]
     # AND the vehicle never left the ground, its rotors never turned
     up, omegas = header.index("up_m"), [header.index(f"omega{i}_rad_s") for i in range(1, 5)]
     assert all(r[up] == 0.0 and max(r[i] for i in omegas) == 0.0 for r in rows)
-    print(f"link 100 ms each way: arming refused {len(results)} times in 10 s")
+    print(f"link 100 ms each way, {law}: arming refused {len(results)} times in 10 s")

@@ -39,11 +39,17 @@ G = VEHICLE.gravity_m_s2
 
 # --- loop models, built from the gains alone -------------------------------------------
 
-def _margin(loop):
-    """(crossover [rad/s], phase margin [deg], gain margin [dB]) by control.margin."""
+#: Frequencies [rad/s] up to Nyquist for the margins of a late loop's frequency response
+FRD_W = np.logspace(-3.0, math.log10(0.999 * math.pi / DT), 4000)
+
+
+def _margin(loop, frd: bool = False):
+    """(crossover [rad/s], phase margin [deg], gain margin [dB]) by control.margin; frd:
+    on the frequency response (a loop tens of frames late has a polynomial of that
+    order, whose roots control.margin finds wrongly: 2 deg where the response has 75)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # its 'poly' -> 'frd' fallback notice
-        gm, pm, _, wgc = control.margin(loop)
+        gm, pm, _, wgc = control.margin(control.frd(loop, FRD_W) if frd else loop)
     return float(wgc), float(pm), 20.0 * math.log10(gm)
 
 
@@ -69,12 +75,20 @@ def _junction(plus, minus, out):
     return control.summing_junction([plus, "-" + minus], out, dt=DT)
 
 
-def _horizontal(open_at=None):
-    """The x/pitch cascade, small-angle (x'' = g theta), sampled at 250 Hz.
+def _late(signal: str, delay_frames: int):
+    """The command `signal` + "_cmd" applied `delay_frames` frames later as `signal`."""
+    return control.ss(control.tf([1.0], [1.0] + [0.0] * delay_frames, DT),
+                      inputs=signal + "_cmd", outputs=signal)
+
+
+def _horizontal(open_at=None, gains=GAINS, delay_frames=0):
+    """The x/pitch cascade, small-angle (x'' = g theta), sampled at 250 Hz, its torque
+    command applied `delay_frames` frames late.
 
     open_at None: the closed loop x_ref -> x. Else one of "q", "th", "v", "x": the loop
     broken at that measurement (the loops outside it removed), L = -(y / y_measured).
     """
+    GAINS = gains   # noqa: N806 - the module's gains unless told otherwise
     levels = ["q", "th", "v", "x"]
     top = 3 if open_at is None else levels.index(open_at)
     n = top + 2   # states tau_act, q, theta, vx, x as far as needed
@@ -89,7 +103,7 @@ def _horizontal(open_at=None):
               _pi(GAINS.rate_p[1], GAINS.rate_i[1], "eq", "upi"),
               control.ss(control.tf(GAINS.rate_d[1] / DT * np.polymul([1, -1], fb),
                                     np.polymul([1, 0], fa), DT), inputs="q_m", outputs="ud"),
-              _junction("upi", "ud", "tau")]
+              _junction("upi", "ud", "tau_cmd"), _late("tau", delay_frames)]
     if top >= 1:
         blocks += [_junction("thsp", "th_m", "eth"), _gain(GAINS.att_p_rp, "eth", "qsp")]
     if top >= 2:
@@ -100,8 +114,10 @@ def _horizontal(open_at=None):
     return _close(blocks, levels, top, open_at, ("qsp", "thsp", "vsp", "xr")[top])
 
 
-def _vertical(open_at=None):
-    """The height cascade: acceleration command -> motor lag -> vz -> z (T = m (a + g))."""
+def _vertical(open_at=None, gains=GAINS, delay_frames=0):
+    """The height cascade: acceleration command (`delay_frames` late) -> motor lag -> vz
+    -> z (T = m (a + g))."""
+    GAINS = gains   # noqa: N806
     levels = ["vz", "z"]
     top = 1 if open_at is None else levels.index(open_at)
     n = top + 2   # states a_act, vz, z as far as needed
@@ -110,7 +126,7 @@ def _vertical(open_at=None):
     plant = control.ss(control.c2d(control.ss(a, b, np.eye(n)[1:], 0), DT, "zoh"),
                        inputs="acmd", outputs=levels[:n - 1])
     blocks = [plant, _junction("vzsp", "vz_m", "evz"),
-              _pi(GAINS.vel_p_z, GAINS.vel_i_z, "evz", "acmd")]
+              _pi(GAINS.vel_p_z, GAINS.vel_i_z, "evz", "acmd_cmd"), _late("acmd", delay_frames)]
     if top >= 1:
         blocks += [_junction("zr", "z_m", "ez"), _gain(GAINS.pos_p_z, "ez", "vzsp")]
     return _close(blocks, levels, top, open_at, ("vzsp", "zr")[top])
@@ -227,6 +243,28 @@ def test_each_outer_loop_is_four_times_slower_than_the_one_inside():
     # ... and every loop keeps 45 deg (measured 45.0, 47.4, 71.3, 75.5; 69.0, 75.5)
     for name, (_, pm, gm_db) in {**wc, **wz}.items():
         assert pm >= PHASE_MARGIN_DEG - 1e-6 and gm_db >= GAIN_MARGIN_DB - 1e-6, name
+
+
+@pytest.mark.parametrize("delay_frames", [5, 25, 50])
+def test_a_late_loop_keeps_every_loops_margins(delay_frames):
+    # GIVEN the cascade tuned for a loop `delay_frames` late (20, 100, 200 ms), flown on
+    # the model with every command that late
+    gains = design_pid(VEHICLE, GAINS.rate_hz, delay_frames=delay_frames).gains
+    loops = {**{lv: _margin(_horizontal(lv, gains, delay_frames), frd=True)
+                for lv in ("q", "th", "v", "x")},
+             **{lv: _margin(_vertical(lv, gains, delay_frames), frd=True) for lv in ("vz", "z")}}
+    print(delay_frames, {k: tuple(round(v, 2) for v in m) for k, m in loops.items()})
+    # THEN every loop, the height's too, keeps 45 deg and 6 dB (measured 45.0-75.5 deg,
+    # 6.0-23.4 dB at each delay)
+    for name, (_, pm, gm_db) in loops.items():
+        assert pm >= PHASE_MARGIN_DEG - 0.05 and gm_db >= GAIN_MARGIN_DB - 0.05, name
+    # AND the height loop tuned on the motor alone, (1 / tau) / 4, would not: unstable
+    # 200 ms late (flown: a 0.65 Hz, +-0.7 m oscillation, the rotors saturated 80 % of
+    # the time, 30 m off the circle)
+    if delay_frames == 50:
+        motor_only = dataclasses.replace(gains, vel_p_z=GAINS.vel_p_z, vel_i_z=GAINS.vel_i_z)
+        _, pm, gm_db = _margin(_vertical("vz", motor_only, delay_frames), frd=True)
+        assert pm < 0.0 or gm_db < 0.0, (pm, gm_db)
 
 
 # --- the flight ----------------------------------------------------------------------------

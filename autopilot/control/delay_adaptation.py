@@ -56,10 +56,12 @@ class DelayAdaptation:
     """Measured delays in, a design (or "the paper's K") out, when one is ready."""
 
     def __init__(self, vehicle: VehicleParams, config: ControllerConfig,
-                 design: Callable = design_for_delay):
+                 design: Callable = design_for_delay, law: str = "LQR"):
         """design(vehicle, config, lo_frames, hi_frames): the law for those delays, run
-        in the worker (a module-level function: it is pickled there)."""
+        in the worker (a module-level function: it is pickled there); law: its name in
+        the refusals ("LQR", "PID")."""
         self._design = design
+        self._law = law
         self._window: deque = deque(maxlen=WINDOW)
         self._new = False             # delays came since the window was last judged
         self._late_seen = False       # a delay of a frame or more was ever measured
@@ -81,20 +83,18 @@ class DelayAdaptation:
         """The shortest and longest delay [frames] the law flown now is designed for."""
         return self._range
 
-    def unfit(self, design_robust: bool = True) -> str | None:
+    def unfit(self, design_unfit: str | None = None) -> str | None:
         """Why the law flown now cannot fly the delays measured (a redesign under way or
-        asked for, or `design_robust` False: no R scale was stable at all of them), or
-        None."""
+        asked for, or the design's own `design_unfit`: no R scale of the LQR was stable
+        at all of them, the PID too slow), or None."""
         window = self._window
         if not window:
             return None
         lo, hi = min(window), max(window)
         cur_lo, cur_hi = self._range
         if self.designing or lo < cur_lo or hi > cur_hi:
-            return "LQR redesign for the loop delay"
-        if not design_robust:
-            return "no stable LQR for the loop delay"
-        return None
+            return f"{self._law} redesign for the loop delay"
+        return design_unfit
 
     def configure(self, vehicle: VehicleParams, config: ControllerConfig) -> None:
         """The vehicle or the weights changed: the next poll designs anew (if delayed)."""

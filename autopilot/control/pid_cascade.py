@@ -250,12 +250,13 @@ def design_pid(vehicle: VehicleParams, rate_hz: float = 250.0,
        the largest Kp with phase margin >= 45 deg and gain margin >= 6 dB.
     2. Yaw rate PID, same structure, Kp placing its crossover at 0.7 x roll's.
     3. Attitude P = rate crossover / 4 (roll/pitch; yaw from the yaw crossover).
-    4. Horizontal velocity P = attitude P / 4; vertical velocity P = (1 / tau) / 4 (its
-       inner loop is the motor); each velocity I with its zero a decade below (P^2 / 10),
+    4. Horizontal velocity P = attitude P / 4; vertical velocity P = (1 / (tau + T_d)) / 4
+       (its inner loop is the motor, lagged by the loop's delay T_d); each velocity I with its zero a decade below (P^2 / 10),
        D = 0. Position P = velocity P / 4.
     A motor time constant below one frame counts as one frame. `delay_frames`: the
     frames a command is late (0 in lockstep; a real-time link's measured delay, as the
-    LQR is redesigned for it) enter the rate loop's model, which slows step 1's tune.
+    LQR is redesigned for it) enter the rate loop's model, which slows step 1's tune, and
+    step 4's vertical loop as T_d = delay_frames / rate_hz.
     """
     tau = max(vehicle.motor_time_constant_s, 1.0 / rate_hz)
     ixx = vehicle.ixx_kg_m2
@@ -291,7 +292,10 @@ def design_pid(vehicle: VehicleParams, rate_hz: float = 250.0,
     att_rp = wc_roll / LOOP_RATIO
     att_yaw = wc_yaw / LOOP_RATIO
     vel_xy = att_rp / LOOP_RATIO
-    vel_z = (1.0 / tau) / LOOP_RATIO
+    # The vertical loop's inner loop is the motor, and the frames in flight lag it as
+    # much again (e^-sT ~ 1 / (1 + sT)): 200 ms late, (1 / tau) / 4 oscillated at its
+    # phase crossover (0.65 Hz, +-0.7 m) with the rotors saturated 80 % of the time
+    vel_z = (1.0 / (tau + delay_frames / rate_hz)) / LOOP_RATIO
     four_ct = 4.0 * vehicle.thrust_coeff
     gains = PidGains(
         pos_p_xy=vel_xy / LOOP_RATIO, pos_p_z=vel_z / LOOP_RATIO,
