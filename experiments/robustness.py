@@ -9,8 +9,10 @@ distribution of each figure is tabulated.
 
 Writes DIR/robustness.json (``rows``: one per run, ``controller``, ``case``, ``seed``,
 ``rms_error_steady_m`` {x, y, z, xyz} and ``max_error_m``, both over lap 2 on,
-``saturated_fraction``, ``diverged``, ``wall_s``; ``summary``: mean and p95 per controller
-and case; the study's wall time), DIR/robustness.txt (the table) and DIR/robustness.png.
+``saturated_fraction``, ``diverged``, ``wall_s``, and ``gps_bias_rms_steady_m`` {x, y, z,
+xyz}, the RMS over lap 2 on of the simulated GPS's Gauss-Markov bias: the floor of the
+tracking error, since an estimator that trusts the GPS takes its bias for position;
+``summary``: mean and p95 per controller and case; the study's wall time), DIR/robustness.txt (the table) and DIR/robustness.png.
 
 The runs go to Dask distributed: a ``LocalCluster`` of worker processes on this machine
 (one thread each: a flight is pure Python, the GIL allows one per process), or the
@@ -92,6 +94,7 @@ def fly_run(controller: str, case: str, seed: int, laps: int = 2) -> dict:
     return {"controller": controller, "case": case, "seed": int(seed),
             "rms_error_steady_m": figures["tracking_rms_m"],
             "max_error_m": max_error,
+            "gps_bias_rms_steady_m": figures["gps_bias_rms_m"],
             "saturated_fraction": figures["saturated_fraction"],
             "diverged": bool(not landed or not math.isfinite(max_error)
                              or max_error > DIVERGED_M),
@@ -131,8 +134,9 @@ def run_study(controllers, cases, seeds, laps: int = 2, scheduler: str | None = 
 
 
 def summarise(rows: list[dict]) -> list[dict]:
-    """Mean and p95 of the steady RMS xyz and the max error per controller and case,
-    with the runs diverged (the statistics of the others)."""
+    """Mean and p95 of the steady RMS xyz, the max error and the GPS bias's RMS (the
+    floor) per controller and case, with the runs diverged (the statistics of the
+    others)."""
     out = []
     keys = sorted({(r["controller"], r["case"]) for r in rows},
                   key=lambda k: (list(CASES).index(k[1]) if k[1] in CASES else 99, k[0]))
@@ -141,21 +145,28 @@ def summarise(rows: list[dict]) -> list[dict]:
         ok = [r for r in mine if not r["diverged"]]
         rms = np.array([r["rms_error_steady_m"]["xyz"] for r in ok], dtype=float)
         mx = np.array([r["max_error_m"] for r in ok], dtype=float)
+        floor = np.array([r["gps_bias_rms_steady_m"]["xyz"] for r in ok], dtype=float)
         out.append({"controller": controller, "case": case, "runs": len(mine),
                     "diverged": len(mine) - len(ok),
                     "rms_xyz_mean_m": float(np.mean(rms)) if rms.size else math.nan,
                     "rms_xyz_p95_m": float(np.percentile(rms, 95)) if rms.size else math.nan,
-                    "max_error_mean_m": float(np.mean(mx)) if mx.size else math.nan})
+                    "max_error_mean_m": float(np.mean(mx)) if mx.size else math.nan,
+                    "gps_bias_rms_mean_m": float(np.mean(floor)) if floor.size else math.nan,
+                    "gps_bias_rms_p95_m": (float(np.percentile(floor, 95)) if floor.size
+                                           else math.nan)})
     return out
 
 
 def format_table(summary_rows: list[dict]) -> str:
-    lines = ["| case | controller | runs | diverged | RMS xyz mean | RMS xyz p95 | max error mean |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| case | controller | runs | diverged | RMS xyz mean | RMS xyz p95 | max error mean "
+             "| GPS bias RMS mean / p95 (the floor) |",
+             "|---|---|---|---|---|---|---|---|"]
     for s in summary_rows:
         lines.append(f"| {s['case']} | {s['controller']} | {s['runs']} | {s['diverged']} | "
                      f"{1e3 * s['rms_xyz_mean_m']:.2f} mm | {1e3 * s['rms_xyz_p95_m']:.2f} mm | "
-                     f"{1e3 * s['max_error_mean_m']:.1f} mm |")
+                     f"{1e3 * s['max_error_mean_m']:.1f} mm | "
+                     f"{1e3 * s['gps_bias_rms_mean_m']:.1f} / "
+                     f"{1e3 * s['gps_bias_rms_p95_m']:.1f} mm |")
     return "\n".join(lines)
 
 
@@ -175,6 +186,10 @@ def plot(summary_rows: list[dict], path: Path) -> None:
         x = np.arange(len(cases)) + j * width
         ax.bar(x, mean, width, label=f"{k} (mean)")
         ax.plot(x, p95, "k_", markersize=12)
+    floor = [next(1e3 * s["gps_bias_rms_mean_m"] for s in summary_rows if s["case"] == c)
+             for c in cases]
+    ax.plot(np.arange(len(cases)) + 0.4 - width / 2, floor, "x", color="0.3",
+            label="GPS bias (the floor, mean)")
     ax.set_xticks(np.arange(len(cases)) + 0.4 - width / 2, cases)
     ax.set_ylabel("steady RMS xyz [mm] (mean; dash: p95)")
     ax.set_yscale("log")

@@ -64,6 +64,7 @@ class SensorFlight:
     reference_m: list = field(default_factory=list)       # NaN when none is flown
     armed: list = field(default_factory=list)
     saturated: list = field(default_factory=list)
+    gps_bias_m: list = field(default_factory=list)        # the simulator's, in the last fix
     circle_from_s: float = math.nan    # start of lap 2 (the steady part)
     circle_to_s: float = math.nan      # end of the circle
 
@@ -147,6 +148,7 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
                                else tuple(snap.reference.position_m))
         log.armed.append(snap.armed)
         log.saturated.append(snap.saturated)
+        log.gps_bias_m.append(sim.suite.gps.bias_enu_m)
         if observer is not None:
             observer(t, sim, est)
         sim.advance()
@@ -176,12 +178,15 @@ def true_imu_bias_flu(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
 
 
 def summary(log: SensorFlight) -> dict:
-    """Tracking (true - reference) and estimator (estimate - true) RMS, steady part."""
+    """Tracking (true - reference) RMS over the steady part, estimator (estimate - true)
+    RMS while armed, and the GPS bias's RMS over the steady part: the floor of the
+    tracking, since an estimator that trusts the GPS takes its bias for position."""
     steady = (log.time_s >= log.circle_from_s) & (log.time_s <= log.circle_to_s)
     flying = log.armed > 0
     return {
         "tracking_rms_m": rms_by_axis(log.true_position_m[steady] - log.reference_m[steady]),
         "estimator_rms_m": rms_by_axis(log.est_position_m[flying] - log.true_position_m[flying]),
+        "gps_bias_rms_m": rms_by_axis(log.gps_bias_m[steady]),
         "saturated_fraction": float(np.mean(log.saturated[flying])) if flying.any() else 0.0,
     }
 

@@ -614,10 +614,13 @@ class Gps:
         Owned from now on; one child for the white noise, one for the bias.
     """
 
-    __slots__ = ("config", "_noise", "_bias")
+    __slots__ = ("config", "_noise", "_bias", "bias_enu_m")
 
     def __init__(self, config: GpsConfig, rng: np.random.Generator):
         self.config = config
+        #: The Gauss-Markov bias in the last fix, East / North / Up [m]: the part of its
+        #: error no estimator that trusts this receiver can see (a study's floor).
+        self.bias_enu_m = (0.0, 0.0, 0.0)
         c = config
         h, v, s = c.horizontal_noise_m, c.vertical_noise_m, c.velocity_noise_m_s
         r_white, r_bias = rng.spawn(2)
@@ -639,7 +642,7 @@ class Gps:
             Turns the ENU position errors [m] into geodetic offsets.
         """
         ne, nn, nu, nve, nvn, nvu = self._noise()
-        be, bn, bu = self._bias()
+        be, bn, bu = self.bias_enu_m = tuple(self._bias())
         lat, lon, alt = track.offset(geodetic_true, ne + be, nn + bn, nu + bu)
         ve, vn, vu = velocity_enu_m_s
         vn, ve, vd = vn + nvn, ve + nve, -(vu + nvu)

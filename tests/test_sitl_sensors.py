@@ -314,6 +314,23 @@ def test_gps_bias_is_gauss_markov_stationary_with_its_sigma_and_time_constant():
         assert r == pytest.approx(expect, abs=0.05), lags[i]
 
 
+def test_gps_bias_enu_m_is_the_bias_in_the_last_fix():
+    # GIVEN a receiver with only the gps profile's bias (no white noise)
+    cfg = dataclasses.replace(ZERO_GPS, horizontal_bias_m=0.5, vertical_bias_m=0.8)
+    track = GeodeticTrack(PERFECT.home)
+    true = track.anchor(0.0, 0.0, 0.0)
+    gps = Gps(cfg, _rng(7))
+    # THEN before any fix it reports no bias
+    assert gps.bias_enu_m == (0.0, 0.0, 0.0)
+    for _ in range(3):
+        # WHEN it takes a fix, THEN the fix's North / East / Up offset from the truth is
+        # the bias it reports, East / North / Up (to the linearised geodesy's 1 mm)
+        north, east, up = _north_east_up_m(gps.sample(true, (0.0, 0.0, 0.0), track), true)
+        be, bn, bu = gps.bias_enu_m
+        assert abs(be) + abs(bn) > 0.01
+        np.testing.assert_allclose((north, east, up), (bn, be, bu), atol=1e-3)
+
+
 def test_baro_drift_is_gauss_markov_with_its_sigma_and_time_constant():
     # GIVEN barometers with only the drift: 0.3 m, time constant 1 s (50 readings at 50 Hz)
     cfg = BaroConfig(rate_hz=50.0, noise_m=0.0, drift_m=0.3, drift_time_constant_s=1.0)
