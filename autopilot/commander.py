@@ -53,6 +53,11 @@ AIRBORNE_HEIGHT_M = 0.5      # above home: in the air
 # heavy vehicle blown over at lift-off in a gusty 8 m/s wind lay at 35 deg with one rotor
 # at full speed for 8 s. Only that low: holding station against a strong wind, thrust
 # and drag together balance gravity, so the accelerometer reads the tilt as well.
+# Or, as low and as still, some rotors held at their maximum speed and not all: the law
+# out of torque against the ground (the PID cascade on motors 3x slower than it was
+# tuned for tipped at lift-off and lay at 28.7 deg, under the tilt bound, two rotors at
+# full speed for 8 s until "no takeoff" disarmed it). All of them there is a vehicle
+# too heavy to lift: level, left to the no-takeoff check, as PX4 leaves it.
 CRASH_HEIGHT_M = 1.0
 CRASH_BELOW_REF_M = 1.0
 CRASH_TILT_DEG = 30.0
@@ -375,7 +380,7 @@ class Commander:
                wall_s: float = 0.0, gcs_heard_wall_s: float | None = None,
                imu_valid: bool = True, battery_remaining: float | None = None,
                specific_force_flu: tuple | None = None,
-               rotor_at_max: int | None = None) -> None:
+               rotor_at_max: int | None = None, torque_pinned: bool = False) -> None:
         """Failsafes, landed detection, auto-disarm, offboard loss, end of takeoff.
 
         reference: the reference flown last (FlatOutput or None; the flight core gives
@@ -390,7 +395,8 @@ class Commander:
         battery_remaining: the newest charge reading [0..1] (None: none);
         specific_force_flu: this frame's accelerometer [m/s^2, body FLU]: the failsafes'
         inputs (`autopilot.failsafe`).
-        rotor_at_max: the one rotor (1..4) the last mix held at its maximum alone.
+        rotor_at_max: the one rotor (1..4) the last mix held at its maximum alone;
+        torque_pinned: the last mix held some rotors there, not all (out of torque).
         """
         self._estimate = estimate
         self._streaming = setpoints_streaming
@@ -430,7 +436,7 @@ class Commander:
         # no sign of flight.
         drifting_ok = self.descending or vxy_lp < LANDED_VXY_M_S
         still = abs(vz_lp) < LANDED_VZ_M_S and drifting_ok
-        if self._crashed(t_s, reference, height_lp, still, (fx, fy, fz)):
+        if self._crashed(t_s, reference, height_lp, still, (fx, fy, fz), torque_pinned):
             return
         if self.on_ground:
             # Airborne takes thrust too: a height estimate that improved during a flight
@@ -464,9 +470,10 @@ class Commander:
 
 
     def _crashed(self, t_s: float, reference, height_lp: float, still: bool,
-                 force_flu: tuple) -> bool:
+                 force_flu: tuple, pinned: bool) -> bool:
         """The crash check (see CRASH_HEIGHT_M): True once it has disarmed the vehicle.
-        force_flu: the low-passed accelerometer [m/s^2, body FLU]."""
+        force_flu: the low-passed accelerometer [m/s^2, body FLU]; pinned: some rotors
+        at their maximum speed, not all (the mixer out of torque)."""
         if not (self.settings.crash_check and self.armed and still
                 and height_lp < CRASH_HEIGHT_M):
             self._crashed_since = None
@@ -479,7 +486,7 @@ class Commander:
                      > CRASH_BELOW_REF_M)
         # (idling on the ground, landed, it is not flown: a landing in a 10 m/s wind
         # froze the vehicle at its 30 deg of tilt in the simulator, a false "crash")
-        if not ((lying or below_ref) and not self.motors_idle(t_s)):
+        if not ((lying or below_ref or pinned) and not self.motors_idle(t_s)):
             self._crashed_since = None
             return False
         if self._crashed_since is None:

@@ -244,14 +244,17 @@ class FlightCore:
                    float(mix.wrench_achieved[0]) / self.vehicle.hover_thrust_n, streaming,
                    wall_s, self._gcs_heard_wall_s, imu_valid,
                    None if self._battery is None else self._battery.remaining_frac,
-                   specific_force_flu, None if mix is None else self._rotor_at_max(mix))
+                   specific_force_flu, *self._rotors_at_max(mix))
 
-    def _rotor_at_max(self, mix) -> int | None:
-        """The one rotor (1..4) `mix` holds at its maximum speed while the others are
-        below it; None when none is, or more (a full-power climb pins them together)."""
+    def _rotors_at_max(self, mix) -> tuple[int | None, bool]:
+        """(the one rotor 1..4 `mix` holds at its maximum speed while the others are
+        below it, else None: none is, or more, as a full-power climb pins them together;
+        whether some are there and not all: the mixer out of torque)."""
+        if mix is None:
+            return None, False
         w_max = self.mixer.omega_max_rad_s - 1e-6
         at_max = [i for i, w in enumerate(mix.omega_rad_s.tolist()) if w >= w_max]
-        return at_max[0] + 1 if len(at_max) == 1 else None
+        return (at_max[0] + 1 if len(at_max) == 1 else None), 0 < len(at_max) < 4
 
     def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
         cmd = self.commander

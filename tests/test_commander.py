@@ -289,6 +289,31 @@ def test_a_vehicle_lying_on_its_side_near_the_ground_is_disarmed(z, tilt_deg, cr
         assert disarmed_at is None and c.armed
 
 
+@pytest.mark.parametrize("pinned, crashed", [(True, True), (False, False)])
+def test_a_vehicle_pushing_at_full_power_against_the_ground_is_disarmed(pinned, crashed):
+    # GIVEN a vehicle taking off that has not left the ground, still and level enough
+    # (20 deg: under the lying bound), and the mixer out of torque (some rotors at their
+    # maximum speed, not all), or not
+    c = commander()
+    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
+    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [491.0], 0.0)
+    disarmed_at = None
+    for k in range(4 * FRAME_HZ):
+        t = 1.0 + k / FRAME_HZ
+        c.update(t, estimate(t, z=0.02), c.nav.advance(t), 1.2, True,
+                 specific_force_flu=_tilted_push(20.0), torque_pinned=pinned)
+        if not c.armed:
+            disarmed_at = t
+            break
+    # THEN pinned it is disarmed after CRASH_TIME_S (2 s); rotors below their maximum
+    # are a vehicle still spooling up to lift off
+    if crashed:
+        assert disarmed_at == pytest.approx(3.0, abs=FRAME_S)
+        assert "Crash detected: disarming" in [text for _, text in c.status]
+    else:
+        assert disarmed_at is None and c.armed
+
+
 # ---------------------------------------------------------------- altitude hold, offboard
 def estimate_at(t, position, velocity=(0.0, 0.0, 0.0)):
     return StateEstimate(t, tuple(position), tuple(velocity), (1.0, 0.0, 0.0, 0.0),

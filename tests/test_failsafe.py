@@ -3,16 +3,24 @@ each condition against its PX4 parameter's threshold and timing, the action its
 parameters choose, the pilot's override, arming refusals, flight termination."""
 import dataclasses
 import math
+import types
 
+import numpy as np
 import pytest
 
+from autopilot import parameters
 from autopilot.commander import Commander, CommanderSettings
+from autopilot.config import CONFIG_DIR
+from autopilot.control.config import load_controller
+from autopilot.core import FlightCore
+from autopilot.estimation.select import load_estimator_config
 from autopilot.failsafe import (IMU_LOSS_S, Action, Condition, FailsafeMonitor,
                                 FailsafeSettings, Situation)
 from autopilot.links.mavlink import mavlink as M
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode
 from autopilot.navigator import Navigator, NavigatorSettings
+from autopilot.vehicle.params import load_vehicle
 
 NAN = float("nan")
 DT = 0.004                  # one simulator frame [s]
@@ -364,3 +372,19 @@ def test_arming_names_the_condition_that_refuses_it():
     assert c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [NAN] * 6, 0.0) == \
         M.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.status[-1] == (M.MAV_SEVERITY_CRITICAL, "Arming denied: battery critical")
+
+
+@pytest.mark.parametrize("omegas, alone, pinned", [
+    ((877.0, 500.0, 500.0, 500.0), 1, True),      # one at its maximum
+    ((877.0, 877.0, 101.0, 101.0), None, True),   # a tipped vehicle's fight: two up, two idle
+    ((877.0, 877.0, 877.0, 877.0), None, False),  # a full-power climb, or too heavy to lift
+    ((870.0, 500.0, 500.0, 500.0), None, False)])  # below it
+def test_the_flight_core_tells_a_rotor_alone_at_its_maximum_and_a_mixer_out_of_torque(
+        omegas, alone, pinned):
+    vehicle = load_vehicle()
+    assert vehicle.rotor_speed_max_rad_s == pytest.approx(877.0, abs=0.5)
+    core = FlightCore(vehicle, load_controller(), load_estimator_config(),
+                      parameters.defaults(CONFIG_DIR))
+    scale = core.mixer.omega_max_rad_s / vehicle.rotor_speed_max_rad_s   # the mixer's units
+    mix = types.SimpleNamespace(omega_rad_s=np.array(omegas) * scale)
+    assert core._rotors_at_max(mix) == (alone, pinned)
