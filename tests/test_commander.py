@@ -263,30 +263,43 @@ def _tilted_push(deg):
     return (0.0, 9.80665 * math.sin(math.radians(deg)), 9.80665 * math.cos(math.radians(deg)))
 
 
-@pytest.mark.parametrize("z, tilt_deg, crashed", [(0.02, 35.0, True), (0.02, 25.0, False),
-                                                  (3.0, 35.0, False)])
-def test_a_vehicle_lying_on_its_side_near_the_ground_is_disarmed(z, tilt_deg, crashed):
-    # GIVEN a vehicle taking off (the reference climbing from the ground: it has not
-    # left it yet, or holds 3 m), still, its accelerometer's push tilt_deg off body up
+def _taking_off_still(z: float, tilt_deg: float, pinned: bool = False):
+    """A vehicle armed and taking off (the reference climbing from the ground), its
+    estimate still at height z, its accelerometer's push tilt_deg off body up, the mixer
+    out of torque or not, for 4 s at 250 Hz from t = 1 s: (commander, when it was
+    disarmed or None)."""
     c = commander()
     c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
     c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [491.0], 0.0)
-    disarmed_at = None
     for k in range(4 * FRAME_HZ):
         t = 1.0 + k / FRAME_HZ
         c.update(t, estimate(t, z=z), c.nav.advance(t), 1.2, True,
-                 specific_force_flu=_tilted_push(tilt_deg))
+                 specific_force_flu=_tilted_push(tilt_deg), torque_pinned=pinned)
         if not c.armed:
-            disarmed_at = t
-            break
-    # THEN lying 35 deg on the ground it is disarmed after CRASH_TIME_S (2 s: the filter
-    # starts on the first sample); 25 deg is not lying; and at 3 m the same reading is a
-    # vehicle holding station against a strong wind (thrust and drag balance gravity)
+            return c, t
+    return c, None
+
+
+def _assert_crash_after_2_s(c, disarmed_at, crashed: bool) -> None:
+    """Disarmed CRASH_TIME_S (2 s: the filter starts on the first sample) after the
+    start at 1 s, and said; or not at all."""
     if crashed:
         assert disarmed_at == pytest.approx(3.0, abs=FRAME_S)
         assert "Crash detected: disarming" in [text for _, text in c.status]
     else:
         assert disarmed_at is None and c.armed
+
+
+@pytest.mark.parametrize("z, tilt_deg, crashed", [(0.02, 35.0, True), (0.02, 25.0, False),
+                                                  (3.0, 35.0, False)])
+def test_a_vehicle_lying_on_its_side_near_the_ground_is_disarmed(z, tilt_deg, crashed):
+    # GIVEN a vehicle taking off (it has not left the ground yet, or holds 3 m), still,
+    # its accelerometer's push tilt_deg off body up
+    c, disarmed_at = _taking_off_still(z, tilt_deg)
+    # THEN lying 35 deg on the ground it is disarmed after CRASH_TIME_S; 25 deg is not
+    # lying; and at 3 m the same reading is a vehicle holding station against a strong
+    # wind (thrust and drag balance gravity)
+    _assert_crash_after_2_s(c, disarmed_at, crashed)
 
 
 @pytest.mark.parametrize("pinned, crashed", [(True, True), (False, False)])
@@ -294,24 +307,10 @@ def test_a_vehicle_pushing_at_full_power_against_the_ground_is_disarmed(pinned, 
     # GIVEN a vehicle taking off that has not left the ground, still and level enough
     # (20 deg: under the lying bound), and the mixer out of torque (some rotors at their
     # maximum speed, not all), or not
-    c = commander()
-    c.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_params(1), 0.0)
-    c.handle_command(M.MAV_CMD_NAV_TAKEOFF, [NAN] * 6 + [491.0], 0.0)
-    disarmed_at = None
-    for k in range(4 * FRAME_HZ):
-        t = 1.0 + k / FRAME_HZ
-        c.update(t, estimate(t, z=0.02), c.nav.advance(t), 1.2, True,
-                 specific_force_flu=_tilted_push(20.0), torque_pinned=pinned)
-        if not c.armed:
-            disarmed_at = t
-            break
-    # THEN pinned it is disarmed after CRASH_TIME_S (2 s); rotors below their maximum
-    # are a vehicle still spooling up to lift off
-    if crashed:
-        assert disarmed_at == pytest.approx(3.0, abs=FRAME_S)
-        assert "Crash detected: disarming" in [text for _, text in c.status]
-    else:
-        assert disarmed_at is None and c.armed
+    c, disarmed_at = _taking_off_still(0.02, 20.0, pinned)
+    # THEN pinned it is disarmed after CRASH_TIME_S; rotors below their maximum are a
+    # vehicle still spooling up to lift off
+    _assert_crash_after_2_s(c, disarmed_at, crashed)
 
 
 # ---------------------------------------------------------------- altitude hold, offboard
