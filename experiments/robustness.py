@@ -12,7 +12,8 @@ Writes DIR/robustness.json (``rows``: one per run, ``controller``, ``case``, ``s
 ``saturated_fraction``, ``diverged``, ``wall_s``, and ``gps_bias_rms_steady_m`` {x, y, z,
 xyz}, the RMS over lap 2 on of the simulated GPS's Gauss-Markov bias: the floor of the
 tracking error, since an estimator that trusts the GPS takes its bias for position;
-``summary``: mean and p95 per controller and case; the study's wall time), DIR/robustness.txt (the table) and DIR/robustness.png.
+``summary``: mean and p95 per controller and case; the study's wall time),
+DIR/robustness.txt (the table) and DIR/robustness.png.
 
 The runs go to Dask distributed: a ``LocalCluster`` of worker processes on this machine
 (one thread each: a flight is pure Python, the GIL allows one per process), or the

@@ -251,8 +251,8 @@ def design_pid(vehicle: VehicleParams, rate_hz: float = 250.0,
     2. Yaw rate PID, same structure, Kp placing its crossover at 0.7 x roll's.
     3. Attitude P = rate crossover / 4 (roll/pitch; yaw from the yaw crossover).
     4. Horizontal velocity P = attitude P / 4; vertical velocity P = (1 / (tau + T_d)) / 4
-       (its inner loop is the motor, lagged by the loop's delay T_d); each velocity I with its zero a decade below (P^2 / 10),
-       D = 0. Position P = velocity P / 4.
+       (its inner loop is the motor, lagged by the loop's delay T_d); each velocity I
+       with its zero a decade below (P^2 / 10), D = 0. Position P = velocity P / 4.
     A motor time constant below one frame counts as one frame. `delay_frames`: the
     frames a command is late (0 in lockstep; a real-time link's measured delay, as the
     LQR is redesigned for it) enter the rate loop's model, which slows step 1's tune, and
