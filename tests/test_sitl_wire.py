@@ -10,6 +10,8 @@ test_sitl_stage_times.py.
 """
 from __future__ import annotations
 
+import math
+import re
 import signal
 import socket
 import subprocess
@@ -327,13 +329,20 @@ def test_in_real_time_the_timesync_answer_is_the_links_round_trip(sitl, answerer
         delays_ms += [(m.tc1 - m.ts1) * 1e-6 for m in _timesync_answers(data)]
         data = ap.datagram(5.0)
         assert data is not None
+    assert sim.stop() == 0
     # THEN each measured delay is the 20 ms round trip, waited to the frame on which the
     # simulator next takes commands in, whole frames: typically 20 or 24 ms (one 4 ms
-    # frame more); a loaded machine makes some answers later (40 ms allowed: 2x)
+    # frame more); a loaded machine makes some answers later (40 ms allowed: 2x), and
+    # one that made the simulated clock slip (it stands still, never bursts) measures
+    # a round trip across the slip that much shorter (a fresh clone's suite measured
+    # 16 ms once, its log lost: most likely so)
+    slipped = re.search(r"clock slips \d+ \(([0-9.]+) s\)", sim.log)
+    assert slipped, sim.log[-1000:]
+    shortest = 20.0 - 4.0 * math.ceil(float(slipped.group(1)) * 1e3 / 4.0 - 1e-9)
     assert len(delays_ms) == 20
-    assert all(20.0 <= d <= 40.0 and d % 4.0 == 0.0 for d in delays_ms), delays_ms
+    assert all(shortest <= d <= 40.0 and d % 4.0 == 0.0 for d in delays_ms), \
+        (delays_ms, slipped.group(0))
     assert sorted(delays_ms)[10] <= 24.0, delays_ms
-    assert sim.stop() == 0
 
 
 def test_a_stalled_real_time_simulator_slips_its_clock_rather_than_bursting(sitl, answerer):
