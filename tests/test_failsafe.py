@@ -14,8 +14,8 @@ from autopilot.config import CONFIG_DIR
 from autopilot.control.config import load_controller
 from autopilot.core import FlightCore
 from autopilot.estimation.select import load_estimator_config
-from autopilot.failsafe import (IMU_LOSS_S, Action, Condition, FailsafeMonitor,
-                                FailsafeSettings, Situation)
+from autopilot.failsafe import (ACTUATOR_S, IMU_LOSS_S, Action, Condition,
+                                FailsafeMonitor, FailsafeSettings, Situation)
 from autopilot.links.mavlink import mavlink as M
 from autopilot.messages import StateEstimate
 from autopilot.modes import FlightMode
@@ -202,8 +202,6 @@ def test_a_yaw_spin_in_the_air_lands_before_the_gyros_run_out(rate, in_air, land
 
 
 def test_one_rotor_pinned_at_its_maximum_for_3_s_in_the_air_lands_and_stays_so():
-    from autopilot.failsafe import ACTUATOR_S
-
     def frames(m, t0, t1, rotor, in_air=True):
         seen = []
         for k in range(round((t1 - t0) / DT)):

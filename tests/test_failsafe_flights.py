@@ -333,7 +333,6 @@ def test_a_long_gps_glitch_is_flown_through_at_the_speed_limits(tmp_path):
     assert math.hypot(where[0], where[1] - land_north) < 1.0 and where[2] == 0.0
 
 
-
 def test_a_rotor_at_half_thrust_is_seen_at_its_limit_and_the_vehicle_lands(tmp_path):
     # GIVEN the circle in flight, WHEN rotor 2 gives half its thrust: the mixer asks it
     # for more until it is pinned at its maximum speed, the other three below theirs
