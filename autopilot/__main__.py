@@ -1,6 +1,6 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--controller lqr|lqi|pid] [--instance N] [--params FILE] [--stage-times FILE] [--signing-key FILE]
+[--controller lqr|lqi|pid] [--[no-]disturbance-ff] [--instance N] [--params FILE] [--stage-times FILE] [--signing-key FILE]
 [--log DIR [--log-file-mb MB] [--log-max-mb MB]] [--sim-bind HOST] [--allow-remote]
 
 Parameters set from a ground station persist in --params (default: one file per instance
@@ -64,6 +64,13 @@ def lock_path(params_path: Path) -> Path:
     return params_path.with_name(params_path.name + ".lock")
 
 
+def _with_disturbance_ff(controller, on: bool | None):
+    """The controller config, with the observer's feedforward on or off as asked (None:
+    as the file has it)."""
+    from dataclasses import replace
+    return controller if on is None else replace(controller, disturbance_feedforward=on)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m autopilot", description=(
         "quadpilot autopilot: estimator, LQR and mixer behind PX4's simulator API, "
@@ -94,6 +101,12 @@ def main(argv=None) -> int:
                              "lqi, with integrators of the position error; pid, the "
                              "baseline cascade built as PX4 builds it (default: "
                              "controller.toml's type)")
+    parser.add_argument("--disturbance-ff", action=argparse.BooleanOptionalAction,
+                        default=None,
+                        help="fly the law with (or without) the disturbance observer's "
+                             "feedforward: the acceleration the accelerometer measures "
+                             "beyond the model's (a wind's drag, a wrong mass) cancelled "
+                             "(default: controller.toml's feedforward.disturbance)")
     parser.add_argument("--instance", type=int, default=0,
                         help="vehicle instance N: system id N+1, ports as PX4 SITL")
     parser.add_argument("--params", type=Path, default=None, metavar="FILE",
@@ -186,8 +199,9 @@ def main(argv=None) -> int:
         values = {**defaults, **persisted}
         cfg = AutopilotConfig(
             vehicle=parameters.vehicle_params(load_vehicle(args.config / "vehicle.toml"), values),
-            controller=parameters.controller_config(
-                load_controller(args.config / "controller.toml", args.controller), values),
+            controller=parameters.controller_config(_with_disturbance_ff(
+                load_controller(args.config / "controller.toml", args.controller),
+                args.disturbance_ff), values),
             estimator=load_estimator_config(args.config / "estimator.toml", args.estimator),
             sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
             gcs_urls=args.gcs or default_gcs_urls(args.instance),

@@ -44,6 +44,9 @@ GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
 FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget in real time
 OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
+#: Said at start-up after the law's text when the disturbance observer's feedforward flies
+#: (gcs_scripts/report.py reads it)
+DISTURBANCE_FF_TEXT = "Disturbance feedforward on"
 FAILING_FRAMES_LIMIT = 50       # frame-path errors in a row (0.2 s) that end the flight
 MAX_FRAME_JUMP_US = 1_000_000   # a sensor frame this far ahead of the last is suspect ...
 JUMP_CONFIRM_FRAMES = 3         # ... until this many in a row continue it
@@ -119,6 +122,8 @@ class Autopilot:
                                  f"quadpilot: estimator {self.core.estimator.name}, "
                                  f"{cfg.controller.type.upper()} at "
                                  f"{cfg.controller.rate_hz:g} Hz"))
+        if cfg.controller.disturbance_feedforward:
+            self.core.status.append((mavlink.MAV_SEVERITY_INFO, DISTURBANCE_FF_TEXT))
         # Last: a failure above leaves no log files behind
         self.log = None if cfg.log is None else self._open_log(cfg.log)
 

@@ -1,7 +1,8 @@
 # core.py - the flight core: a sensor frame in, a rotor command and a snapshot out (no I/O)
 """Everything that flies, as one pure object: estimator -> commander -> navigator (the
 reference, evaluated once per frame: the one call that moves a mission's clock) ->
-flatness setpoint -> LQR (redesigned for the loop's measured delay when there is one,
+flatness setpoint (less what the disturbance observer measures the world adds) -> LQR
+(redesigned for the loop's measured delay when there is one,
 `autopilot.control.delay_lqr`) -> inverse mixer. No sockets, no clock of its own: the
 simulated time comes with each frame, and the wall clock (offboard setpoint liveness,
 a link's judgement) is passed in as data, so a lockstep flight is the same whatever
@@ -26,6 +27,7 @@ from autopilot.control.config import ControllerConfig
 from autopilot.control.delay_adaptation import DelayAdaptation
 from autopilot.control.delay_lqr import (MAX_DELAY_FRAMES, DelayedLqrController,
                                          design_for_delay)
+from autopilot.control.disturbance import DisturbanceObserver
 from autopilot.control.flatness import setpoint_from_flat
 from autopilot.control.law import design_controller
 from autopilot.control.lqr import UnstableLoopError
@@ -37,6 +39,7 @@ from autopilot.messages import SensorFrame, Snapshot, StateEstimate
 from autopilot.mission.executor import MissionExecutor
 from autopilot.modes import FlightMode
 from autopilot.navigator import Navigator
+from autopilot.vehicle.frames import quat_to_rotation
 from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import VehicleParams
 
@@ -72,6 +75,9 @@ class FlightCore:
         # late loop (None: the paper's K)
         self.delayed: DelayedLqrController | None = self._undelayed_law()
         self.mixer = InverseMixer(vehicle)
+        # What the world adds, cancelled in the feedforward (None: not flown)
+        self.disturbance = self._disturbance_observer(vehicle)
+        self._disturbance_t_s: float | None = None
         self.estimator = make_estimator(estimator, vehicle.gravity_m_s2)
         self._values = dict(values)
         self.nav = Navigator(parameters.navigator_settings(values))
@@ -105,6 +111,12 @@ class FlightCore:
         if self.controller_cfg.type != "lqi":
             return None
         return DelayedLqrController(design_for_delay(self.vehicle, self.controller_cfg, 0, 0))
+
+    def _disturbance_observer(self, vehicle: VehicleParams) -> DisturbanceObserver | None:
+        if not self.controller_cfg.disturbance_feedforward:
+            return None
+        return DisturbanceObserver(vehicle.mass_kg, vehicle.drag_n_per_m_s,
+                                   vehicle.motor_time_constant_s, vehicle.gravity_m_s2)
 
     def _make_executor(self, items, origin, home_m):
         return MissionExecutor(items, origin, home_m, parameters.mission_defaults(self._values))
@@ -151,7 +163,7 @@ class FlightCore:
         if shift is not None and flown_on is None and self.commander.armed:
             self._reset_blend.start(t, shift)
         self._update_commander(t, estimate, wall_s, True, frame.imu.accel_m_s2)
-        self.command = self._rotor_command(t, estimate)
+        self.command = self._rotor_command(t, estimate, frame.imu.accel_m_s2)
         self._mission_events(t)
         return self.command
 
@@ -256,7 +268,8 @@ class FlightCore:
         at_max = [i for i, w in enumerate(mix.omega_rad_s.tolist()) if w >= w_max]
         return (at_max[0] + 1 if len(at_max) == 1 else None), 0 < len(at_max) < 4
 
-    def _rotor_command(self, t: float, estimate: StateEstimate) -> tuple[float, ...]:
+    def _rotor_command(self, t: float, estimate: StateEstimate,
+                       specific_force_flu) -> tuple[float, ...]:
         cmd = self.commander
         self.saturated = False
         delayed, pid = self.delayed, self.pid
@@ -274,16 +287,19 @@ class FlightCore:
             self._ground_z_m, self._lifted = estimate.position_m[2], False
             self._reset_blend.clear()
             return self._idle
-        ff = self.controller_cfg
-        sp = setpoint_from_flat(ref, self.vehicle, time_s=t,
-                                attitude_ff=ff.attitude_feedforward,
-                                thrust_ff=ff.thrust_feedforward)
         x = estimate.state_vector()
         # Latched until it idles or disarms: a heavy vehicle in a gusty wind that dipped
         # back under LIFT_OFF_M lost its horizontal feedback and its attitude priority
         # there, and bounced at 0.1-0.6 m, tilted 30-57 deg, for 10 s
         lifted = self._lifted = (self._lifted or not cmd.on_ground
                                  or x[2] - self._ground_z_m > LIFT_OFF_M)
+        disturbance = self._observe_disturbance(t, estimate, specific_force_flu,
+                                                lifted and not cmd.on_ground)
+        ff = self.controller_cfg
+        sp = setpoint_from_flat(ref, self.vehicle, time_s=t,
+                                attitude_ff=ff.attitude_feedforward,
+                                thrust_ff=ff.thrust_feedforward,
+                                disturbance_m_s2=disturbance)
         if not lifted:
             # Spooled up but not yet off the ground: horizontal position and velocity are
             # not fed back, as PX4 does until lift-off. The ground holds the vehicle, and
@@ -303,8 +319,10 @@ class FlightCore:
         if pid is not None:
             if cmd.on_ground:
                 pid.reset()       # PX4 integrates nothing while landed
+            ax, ay, az = ref.acceleration_m_s2.tolist()
+            dx, dy, dz = disturbance
             mixed = self._last_mix = self.mixer.mix(
-                pid.update(x, sp, tuple(ref.acceleration_m_s2.tolist())), lifted)
+                pid.update(x, sp, (ax - dx, ay - dy, az - dz)), lifted)
             pid.sent(mixed.wrench_achieved, mixed.saturated)
         elif delayed is None:
             mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp), lifted)
@@ -316,11 +334,31 @@ class FlightCore:
         if mixed.saturated:
             self.saturated_cycles += 1
             self.saturated = True
+        if self.disturbance is not None:
+            self.disturbance.thrust_sent(float(mixed.wrench_achieved[0]),
+                                         1.0 / self.controller_cfg.rate_hz)
         k = self._k_omega
         return tuple(w * k for w in mixed.omega_rad_s.tolist())
 
+    def _observe_disturbance(self, t: float, estimate: StateEstimate, specific_force_flu,
+                             flying: bool) -> tuple[float, float, float]:
+        """The disturbance to cancel this frame [m/s^2, ENU]; zero when not observed."""
+        observer = self.disturbance
+        if observer is None:
+            return (0.0, 0.0, 0.0)
+        last, self._disturbance_t_s = self._disturbance_t_s, t
+        dt = 0.0 if last is None else t - last
+        lo, hi = self.delay.range_frames   # (the law's: the delays measured)
+        observer.delay_frames = (lo + hi) // 2
+        return observer.update(dt, specific_force_flu, self.estimator.accel_bias_m_s2,
+                               quat_to_rotation(estimate.quaternion),
+                               estimate.velocity_m_s, flying)
+
     def _reset_laws(self) -> None:
         """Nothing is flown (disarmed, spooling, no reference): no law keeps state."""
+        if self.disturbance is not None:
+            self.disturbance.reset()
+            self._disturbance_t_s = None
         if self.delayed is not None:
             self.delayed.reset()
         if self.pid is not None:
@@ -440,6 +478,7 @@ class FlightCore:
         if vehicle != self.vehicle:
             self.vehicle = vehicle
             self.mixer = InverseMixer(vehicle)
+            self.disturbance = self._disturbance_observer(vehicle)   # (fills in again)
             self._idle = (vehicle.rotor_speed_min_rad_s * self._k_omega,) * 4
         self._values = dict(values)
         self.nav.configure(parameters.navigator_settings(values))

@@ -5,7 +5,11 @@ circle mission in each case with each seed, in-process on the flight core
 distribution of each figure is tabulated.
 
     python -m experiments.robustness --out DIR [--seeds N] [--scheduler ADDRESS]
-        [--controllers lqr,lqi] [--cases nominal,mass+20,...] [--workers N] [--laps L]
+        [--controllers lqr,lqi,lqr+dob] [--cases nominal,mass+20,...] [--workers N]
+        [--laps L]
+
+A controller is a law of ``--controller``'s, and ``LAW+dob`` the same law with the
+disturbance observer's feedforward (controller.toml ``feedforward.disturbance``).
 
 Writes DIR/robustness.json (``rows``: one per run, ``controller``, ``case``, ``seed``,
 ``rms_error_steady_m`` {x, y, z, xyz} and ``max_error_m``, both over lap 2 on,
@@ -43,7 +47,8 @@ from experiments.sensor_flight import MAX_FLIGHT_S, fly_with_sensors, summary
 from sitl.server import Simulation
 from sitl.wind import Mismatch, World, load_aero_config
 
-__all__ = ["Case", "CASES", "fly_run", "run_study", "summarise", "DIVERGED_M"]
+__all__ = ["Case", "CASES", "STUDY_CONTROLLERS", "fly_run", "run_study", "summarise",
+           "DIVERGED_M"]
 
 DIVERGED_M = 1.0       # a run whose circle error ever exceeds this has lost the track [m]
 GROUND_S = 5.0         # fly_with_sensors' default rest before the mission [s]
@@ -79,12 +84,18 @@ CASES: dict[str, Case] = {
 }
 
 
+_DOB = "+dob"
+#: What ``--controllers`` chooses from: each law, and each with the observer
+STUDY_CONTROLLERS = CONTROLLERS + tuple(k + _DOB for k in CONTROLLERS)
+
+
 def fly_run(controller: str, case: str, seed: int, laps: int = 2) -> dict:
     """One run's row (a pure function of its arguments: the same row wherever it runs)."""
     c = CASES[case]
     start = time.perf_counter()
-    log, _, _ = fly_with_sensors(c.sensors, seed, laps,
-                                 controller=replace(load_controller(), type=controller),
+    law = controller.removesuffix(_DOB)
+    config = replace(load_controller(), type=law, disturbance_feedforward=law != controller)
+    log, _, _ = fly_with_sensors(c.sensors, seed, laps, controller=config,
                                  make_simulation=c.simulation)
     figures = summary(log)
     scored = (log.time_s >= log.circle_from_s) & (log.time_s <= log.circle_to_s)
@@ -205,8 +216,8 @@ def main(argv=None) -> int:
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 (default 20)")
-    parser.add_argument("--controllers", default=",".join(CONTROLLERS),
-                        help=f"comma-separated, of {', '.join(CONTROLLERS)}")
+    parser.add_argument("--controllers", default=",".join(STUDY_CONTROLLERS),
+                        help=f"comma-separated, of {', '.join(STUDY_CONTROLLERS)}")
     parser.add_argument("--cases", default=",".join(CASES),
                         help=f"comma-separated, of {', '.join(CASES)}")
     parser.add_argument("--laps", type=int, default=2, help="at least 2 (lap 2 on is scored)")
@@ -218,7 +229,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     controllers = [c for c in args.controllers.split(",") if c]
     cases = [c for c in args.cases.split(",") if c]
-    for name, known in (("controller", CONTROLLERS), ("case", CASES)):
+    for name, known in (("controller", STUDY_CONTROLLERS), ("case", CASES)):
         bad = [v for v in (controllers if name == "controller" else cases) if v not in known]
         if bad:
             parser.error(f"unknown {name} {bad[0]!r} (choose from {', '.join(known)})")

@@ -265,6 +265,8 @@ class FlightRecorder:
         law = rpt.controller_from_statustext(text)
         if law is not None:
             self.controller = law
+        if rpt.disturbance_ff_from_statustext(text) and self.controller is not None:
+            self.controller = self.controller.removesuffix("+dob") + "+dob"
         self.say(f"autopilot: {text}")
 
     # -- mission progress --------------------------------------------------------------

@@ -39,6 +39,7 @@ __all__ = ["FRAME", "ON_CIRCLE_TOLERANCE_M", "Series", "CircleSpec", "Telemetry"
            "Analysis", "read_truth_csv", "geodetic_to_ned", "truth_ned", "item_interval",
            "circle_segment", "turned_angle", "lap_start_times", "radial_errors", "analyse",
            "describe_controller", "estimator_from_statustext", "controller_from_statustext",
+           "disturbance_ff_from_statustext",
            "build_report", "strict_json",
            "format_table"]
 
@@ -394,17 +395,18 @@ def _rms(x: np.ndarray) -> float:
 
 # --------------------------------------------------------------------------- report
 def describe_controller(controller_toml: dict | None, flown: str | None = None) -> dict:
-    """The `controller` entry: the law flown (the autopilot's start-up text says it;
-    else the config's type) and the config's Q, R, loop rate, feedforward (and the
+    """The `controller` entry: the law flown (the autopilot's start-up text says it,
+    "+dob" when with the disturbance observer's feedforward; else the config's type) and the config's Q, R, loop rate, feedforward (and the
     LQI's integrator weights)."""
     c = controller_toml or {}
-    name = flown or c.get("controller", {}).get("type", "lqr")
+    name = flown or c.get("controller", {}).get("type", "lqr") + (
+        "+dob" if (c.get("feedforward") or {}).get("disturbance") else "")
     entry = {"name": name,
              "Q_diag": c.get("lqr", {}).get("Q_diag"),
              "R_diag": c.get("lqr", {}).get("R_diag"),
              "rate_hz": c.get("loop", {}).get("rate_hz"),
              "feedforward": c.get("feedforward")}
-    if name == "lqi":
+    if name.removesuffix("+dob") == "lqi":
         entry["Q_integral_diag"] = c.get("lqi", {}).get("Q_integral_diag")
     return entry
 
@@ -423,6 +425,12 @@ def estimator_from_statustext(text: str) -> str | None:
 
 
 _CONTROLLER_TEXT = re.compile(r"\b(LQR|LQI|PID) at \d")
+
+
+def disturbance_ff_from_statustext(text: str) -> bool:
+    """The autopilot's start-up text saying its law flies with the disturbance
+    observer's feedforward ("Disturbance feedforward on")."""
+    return text.rstrip("\x00").startswith("Disturbance feedforward on")
 
 
 def controller_from_statustext(text: str) -> str | None:

@@ -197,9 +197,10 @@ def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     here = ap.core.estimator.estimate()
     away = dataclasses.replace(here, position_m=(here.position_m[0] + 0.3,
                                                  *here.position_m[1:]))
+    resting = (0.0, 0.0, ap.core.vehicle.gravity_m_s2)   # the accelerometer on the ground
     torques = {}
     for name, est in (("here", here), ("away", away)):
-        ap.core._rotor_command(t_climb, est)
+        ap.core._rotor_command(t_climb, est, resting)
         torques[name] = ap.core._last_mix.wrench_achieved.tolist()
     # THEN 0.3 m off its reference it asks for the same torques as on it: no tilt
     assert torques["here"] is not None
@@ -207,9 +208,9 @@ def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):
     assert torques["away"] == pytest.approx(torques["here"], abs=1e-12)
     # AND once airborne the same error is fed back (a roll/pitch torque appears)
     ap.core.commander.on_ground = False
-    ap.core._rotor_command(t_climb, here)
+    ap.core._rotor_command(t_climb, here, resting)
     airborne_here = ap.core._last_mix.wrench_achieved.tolist()
-    ap.core._rotor_command(t_climb, away)
+    ap.core._rotor_command(t_climb, away, resting)
     assert abs(ap.core._last_mix.wrench_achieved.tolist()[2] - airborne_here[2]) > 1e-3
 
 

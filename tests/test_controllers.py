@@ -84,11 +84,14 @@ def test_the_controller_type_is_checked_and_overridable(tmp_path):
 
 def fly_heavier(kind: str, mass_scale: float) -> dict:
     """The circle (2 laps, perfect sensors) in-process, the flown vehicle `mass_scale`
-    times as heavy as the one the autopilot believes in; the steady tracking RMS [m]."""
+    times as heavy as the one the autopilot believes in; the steady tracking RMS [m].
+    The law alone: without the disturbance observer's feedforward (controller.toml's
+    default; tests/test_disturbance.py flies it)."""
     def heavier(vehicle, sensors, seed):
         return Simulation(replace(vehicle, mass_kg=vehicle.mass_kg * mass_scale), sensors, seed)
     log, _, _ = sensor_flight.fly_with_sensors(
-        "perfect", laps=2, controller=replace(load_controller(), type=kind),
+        "perfect", laps=2,
+        controller=replace(load_controller(), type=kind, disturbance_feedforward=False),
         make_simulation=heavier)
     return sensor_flight.summary(log)["tracking_rms_m"]
 
@@ -139,10 +142,14 @@ def test_the_pid_cascade_flies_the_mission_through_the_flight_core():
 
 
 def test_on_the_true_state_the_papers_law_leaves_no_residual_of_the_motor_lag():
-    # GIVEN perfect sensors, the paper's LQR (with its flatness feedforward) fed the true
-    # state instead of the estimate, and the simulator's 20 ms motor lag in the loop
-    log, _, _ = sensor_flight.fly_with_sensors("perfect", seed=0, laps=2,
-                                               control_on_truth=True)
+    # GIVEN perfect sensors, the paper's LQR (with its flatness feedforward, without the
+    # disturbance observer's) fed the true state instead of the estimate, and the
+    # simulator's 20 ms motor lag in the loop. (The observer would take the EKF's
+    # accelerometer bias, 0.01 m/s^2 off on this flight, with the true attitude it is
+    # not consistent with: 1.6 mm.)
+    log, _, _ = sensor_flight.fly_with_sensors(
+        "perfect", seed=0, laps=2, control_on_truth=True,
+        controller=replace(load_controller(), disturbance_feedforward=False))
     # WHEN it flies the circle, THEN from lap 2 on it tracks to within 0.1 mm (measured
     # 0.017 mm): the lag needs no feedforward of its own, and the 2.8-3.2 mm flown on the
     # estimate is the estimator's error (HIL_GPS's 1e-7 deg steps are 11 mm North,

@@ -42,6 +42,9 @@ class ControllerConfig:
     thrust_feedforward: bool
     type: str = "lqr"
     q_integral_diag: tuple[float, ...] = (10.0, 10.0, 10.0)
+    #: cancel the acceleration the accelerometer measures beyond the model's
+    #: (autopilot.control.disturbance), in every law's feedforward
+    disturbance_feedforward: bool = False
 
     @property
     def Q(self) -> np.ndarray:
@@ -89,6 +92,7 @@ def load_controller(path: Path | str | None = None, kind: str | None = None
         rate_hz=number(lookup(table, RATE_LIMITS.key, path), RATE_LIMITS, path),
         attitude_feedforward=_switch(table, "feedforward.attitude", path),
         thrust_feedforward=_switch(table, "feedforward.thrust", path),
+        disturbance_feedforward=_switch(table, "feedforward.disturbance", path),
     )
 
 

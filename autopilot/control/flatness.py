@@ -45,15 +45,21 @@ _MIN_THRUST_N = 1e-9   # below this (free fall) the attitude is undefined: keep 
 Vec3 = tuple[float, float, float]
 
 
-def thrust_attitude_rates(flat: FlatOutput, params: VehicleParams) -> tuple[float, Vec3, Vec3]:
+def thrust_attitude_rates(flat: FlatOutput, params: VehicleParams,
+                          disturbance_m_s2: Vec3 = (0.0, 0.0, 0.0)) -> tuple[float, Vec3, Vec3]:
     """(T [N], (phi, theta, psi) [rad], (p, q, r) [rad/s, body FLU]) that `flat` implies.
 
-    psi is the reference yaw wrapped to (-pi, pi]. In free fall (T = 0) the attitude is
-    undefined; it is then level at the reference yaw with zero roll and pitch rates.
+    disturbance_m_s2: an acceleration the world adds [m/s^2, ENU] (a disturbance
+    observer's estimate, held constant): the motors supply the reference's acceleration
+    less it. psi is the reference yaw wrapped to (-pi, pi]. In free fall (T = 0) the
+    attitude is undefined; it is then level at the reference yaw with zero roll and
+    pitch rates.
     """
     m, g, drag = params.mass_kg, params.gravity_m_s2, params.drag_n_per_m_s
     vx, vy, vz = flat.velocity_m_s.tolist()
     ax, ay, az = flat.acceleration_m_s2.tolist()
+    dx, dy, dz = disturbance_m_s2
+    ax, ay, az = ax - dx, ay - dy, az - dz
     jx, jy, jz = flat.jerk_m_s3.tolist()
     psi, psi_dot = flat.yaw_rad, flat.yaw_rate_rad_s
     # Thrust vector and its time derivative [N, N/s].
@@ -87,8 +93,10 @@ def thrust_attitude_rates(flat: FlatOutput, params: VehicleParams) -> tuple[floa
 
 
 def setpoint_from_flat(flat: FlatOutput, params: VehicleParams, *, time_s: float,
-                       attitude_ff: bool = True, thrust_ff: bool = True) -> Setpoint:
-    """The controller's Setpoint (X_ref, u_ff) for the reference `flat` at `time_s` [s].
+                       attitude_ff: bool = True, thrust_ff: bool = True,
+                       disturbance_m_s2: Vec3 = (0.0, 0.0, 0.0)) -> Setpoint:
+    """The controller's Setpoint (X_ref, u_ff) for the reference `flat` at `time_s` [s],
+    with `disturbance_m_s2` cancelled (``thrust_attitude_rates``).
 
     X_ref = [position, velocity, phi, theta, psi, p, q, r]. attitude_ff=False gives the
     paper's reference: position, velocity and yaw only (phi = theta = 0, p = q = r = 0).
@@ -98,7 +106,8 @@ def setpoint_from_flat(flat: FlatOutput, params: VehicleParams, *, time_s: float
     px, py, pz = flat.position_m.tolist()
     vx, vy, vz = flat.velocity_m_s.tolist()
     if attitude_ff or thrust_ff:
-        thrust, (phi, theta, psi), (p, q, r) = thrust_attitude_rates(flat, params)
+        thrust, (phi, theta, psi), (p, q, r) = thrust_attitude_rates(flat, params,
+                                                                     disturbance_m_s2)
     if not attitude_ff:
         phi, theta, psi, p, q, r = 0.0, 0.0, wrap_pi(flat.yaw_rad), 0.0, 0.0, 0.0
     u_ff = np.array((thrust if thrust_ff else params.hover_thrust_n, 0.0, 0.0, 0.0))

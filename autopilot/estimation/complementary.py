@@ -236,6 +236,11 @@ class ComplementaryEstimator:
         """Position resets since the last call: this filter makes none (the EKF's API)."""
         return None
 
+    @property
+    def accel_bias_m_s2(self) -> tuple[float, float, float]:
+        """No bias states here: zero (the EKF's API)."""
+        return (0.0, 0.0, 0.0)
+
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:
         """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
         sample's time): see `SensorHealth`. No gates here: once initialised, every

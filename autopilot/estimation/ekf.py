@@ -573,6 +573,12 @@ class Ekf:
         shift, self._reset_shift = tuple(self._reset_shift), [0.0, 0.0, 0.0]
         return shift
 
+    @property
+    def accel_bias_m_s2(self) -> tuple[float, float, float]:
+        """The accelerometer bias estimated [m/s^2, body FLU]."""
+        ba = self._ba
+        return (ba[0], ba[1], ba[2])
+
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:
         """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
         sample's time): see `SensorHealth`. The GPS counts as used while all three of
