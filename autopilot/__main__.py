@@ -1,6 +1,7 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--controller lqr|lqi|pid] [--[no-]disturbance-ff] [--instance N] [--params FILE] [--stage-times FILE] [--signing-key FILE]
+[--controller lqr|lqi|pid] [--[no-]disturbance-ff] [--instance N] [--params FILE]
+[--stage-times FILE] [--signing-key FILE]
 [--log DIR [--log-file-mb MB] [--log-max-mb MB]] [--sim-bind HOST] [--allow-remote]
 
 Parameters set from a ground station persist in --params (default: one file per instance

@@ -29,17 +29,16 @@ from autopilot.control.delay_lqr import (MAX_DELAY_FRAMES, DelayedLqrController,
                                          design_for_delay)
 from autopilot.control.disturbance import DisturbanceObserver
 from autopilot.control.flatness import setpoint_from_flat
-from autopilot.control.law import design_controller
+from autopilot.control.law import MAX_TILT_ERROR_RAD, design_controller
 from autopilot.control.lqr import UnstableLoopError
 from autopilot.control.reset_blend import ResetBlend
 from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.failsafe import Condition
 from autopilot.links.mavlink import mavlink
-from autopilot.messages import SensorFrame, Snapshot, StateEstimate
+from autopilot.messages import SensorFrame, Setpoint, Snapshot, StateEstimate
 from autopilot.mission.executor import MissionExecutor
 from autopilot.modes import FlightMode
 from autopilot.navigator import Navigator
-from autopilot.vehicle.frames import quat_to_rotation
 from autopilot.vehicle.mixer import InverseMixer
 from autopilot.vehicle.params import VehicleParams
 
@@ -47,6 +46,18 @@ __all__ = ["FlightCore"]
 
 _OFF = (0.0, 0.0, 0.0, 0.0)
 LIFT_OFF_M = 0.15    # this far above where it stood, the vehicle is off the ground [m]
+#: The tilt a horizontal error may ask for while taking off, off the ground but not yet
+#: in the air by the landed detector [rad] (PX4's MPC_TILTMAX_LND, 12 deg: its
+#: position control holds the tilt there until its takeoff state is "flight"), and how
+#: fast the limit then rises to the law's own [rad/s] (PX4 slews it at 0.2 rad/s)
+TAKEOFF_TILT_RAD = math.radians(12.0)
+TILT_LIMIT_SLEW_RAD_S = 0.2
+#: The tilt the reference's own attitude and an error's together may ask for [rad]
+#: (PX4's MPC_TILTMAX_AIR): the disturbance observer's feedforward leans into a wind by
+#: up to 35 deg, and an error's tilt on top of that took a heavy vehicle lifting off in
+#: an 8 m/s wind to 62 deg at 1.6 m, where it lost its height and hit the ground
+TOTAL_TILT_RAD = math.radians(45.0)
+MIN_ERROR_TILT_RAD = math.radians(5.0)   # what an error may always ask for [rad]
 
 
 class FlightCore:
@@ -104,6 +115,7 @@ class FlightCore:
         self._ground_z_m = math.nan              # the height it stood at [m, local ENU]
         self._lifted = False                     # off the ground since it spooled up
         self._reset_blend = ResetBlend()         # the reference across estimator resets
+        self._tilt_limit_rad = TAKEOFF_TILT_RAD  # what an error may ask for now (LQR)
 
     def _undelayed_law(self) -> DelayedLqrController | None:
         """The law for a loop with no delay: the paper's K (None) for ``lqr``; for
@@ -325,9 +337,11 @@ class FlightCore:
                 pid.update(x, sp, (ax - dx, ay - dy, az - dz)), lifted)
             pid.sent(mixed.wrench_achieved, mixed.saturated)
         elif delayed is None:
+            self.controller.max_tilt_error_rad = self._tilt_limit(cmd.on_ground, sp)
             mixed = self._last_mix = self.mixer.mix(self.controller.update(x, sp), lifted)
         else:   # frame numbers: the frames a burst skipped enter its model
             frame = round(t * self.controller_cfg.rate_hz)
+            delayed.max_tilt_error_rad = self._tilt_limit(cmd.on_ground, sp)
             mixed = self._last_mix = self.mixer.mix(delayed.update(x, sp, frame), lifted)
             # (an LQI integrates only what the mixer delivered, and only in the air)
             delayed.sent(mixed.wrench_achieved, sp, not (mixed.saturated or cmd.on_ground))
@@ -340,6 +354,22 @@ class FlightCore:
         k = self._k_omega
         return tuple(w * k for w in mixed.omega_rad_s.tolist())
 
+    def _tilt_limit(self, on_ground: bool, setpoint: Setpoint) -> float:
+        """The tilt an error may ask for this frame [rad]: PX4's landing tilt until the
+        landed detector says it flies (a heavy vehicle lifting off in an 8 m/s wind,
+        its horizontal feedback on at 0.15 m, tilted 32 deg at 0.2 m, sank and tipped
+        over), then rising to the law's own limit; and at most what the reference's
+        own tilt leaves of ``TOTAL_TILT_RAD`` (never below ``MIN_ERROR_TILT_RAD``)."""
+        if on_ground:
+            limit = TAKEOFF_TILT_RAD
+        else:
+            limit = min(MAX_TILT_ERROR_RAD, self._tilt_limit_rad
+                        + TILT_LIMIT_SLEW_RAD_S / self.controller_cfg.rate_hz)
+        self._tilt_limit_rad = limit
+        phi, theta = setpoint.x_ref[6], setpoint.x_ref[7]
+        left = TOTAL_TILT_RAD - math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(theta))))
+        return min(limit, max(MIN_ERROR_TILT_RAD, left))
+
     def _observe_disturbance(self, t: float, estimate: StateEstimate, specific_force_flu,
                              flying: bool) -> tuple[float, float, float]:
         """The disturbance to cancel this frame [m/s^2, ENU]; zero when not observed."""
@@ -351,8 +381,7 @@ class FlightCore:
         lo, hi = self.delay.range_frames   # (the law's: the delays measured)
         observer.delay_frames = (lo + hi) // 2
         return observer.update(dt, specific_force_flu, self.estimator.accel_bias_m_s2,
-                               quat_to_rotation(estimate.quaternion),
-                               estimate.velocity_m_s, flying)
+                               estimate.quaternion, estimate.velocity_m_s, flying)
 
     def _reset_laws(self) -> None:
         """Nothing is flown (disarmed, spooling, no reference): no law keeps state."""

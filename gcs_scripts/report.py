@@ -396,8 +396,8 @@ def _rms(x: np.ndarray) -> float:
 # --------------------------------------------------------------------------- report
 def describe_controller(controller_toml: dict | None, flown: str | None = None) -> dict:
     """The `controller` entry: the law flown (the autopilot's start-up text says it,
-    "+dob" when with the disturbance observer's feedforward; else the config's type) and the config's Q, R, loop rate, feedforward (and the
-    LQI's integrator weights)."""
+    "+dob" when with the disturbance observer's feedforward; else the config's type)
+    and the config's Q, R, loop rate, feedforward (and the LQI's integrator weights)."""
     c = controller_toml or {}
     name = flown or c.get("controller", {}).get("type", "lqr") + (
         "+dob" if (c.get("feedforward") or {}).get("disturbance") else "")

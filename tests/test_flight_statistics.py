@@ -25,58 +25,58 @@ REL = 1e-3
 
 # python -m experiments.seed_sweep --sensors rtk --seeds 0-11
 PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
- 'tracking_xyz_m': [0.03977, 0.06599, 0.04034, 0.02898, 0.02267, 0.04446, 0.03878, 0.02678,
-                    0.03372, 0.03232, 0.0558, 0.03865],
- 'tracking_xyz': {'mean': 0.03902,
-                  'std': 0.01218,
-                  'upper95': 0.04534,
-                  'p95': 0.06039,
-                  'max': 0.06599,
-                  'below_5cm': 10},
- 'tracking_mean_m': {'x': 0.02081, 'y': 0.02079, 'z': 0.02346, 'xyz': 0.03902},
- 'estimator_mean_m': {'x': 0.01864, 'y': 0.01707, 'z': 0.02217, 'xyz': 0.03523},
- 'estimator_upper95_m': {'x': 0.023, 'y': 0.01991, 'z': 0.02829, 'xyz': 0.04089},
- 'estimator_rms_m': {'x': 0.02031, 'y': 0.01786, 'z': 0.02488, 'xyz': 0.03675},
- 'estimator_rms_upper95_m': {'x': 0.02413, 'y': 0.02049, 'z': 0.03122, 'xyz': 0.04257},
- 'estimator_max_m': {'x': 0.03202, 'y': 0.02646, 'z': 0.04918, 'xyz': 0.06145},
+ 'tracking_xyz_m': [0.03937, 0.06298, 0.03379, 0.05455, 0.02277, 0.04647, 0.03635, 0.02888,
+                    0.04263, 0.0271, 0.05612, 0.03509],
+ 'tracking_xyz': {'mean': 0.04051,
+                  'std': 0.01246,
+                  'upper95': 0.04697,
+                  'p95': 0.05921,
+                  'max': 0.06298,
+                  'below_5cm': 9},
+ 'tracking_mean_m': {'x': 0.01926, 'y': 0.02292, 'z': 0.02343, 'xyz': 0.04051},
+ 'estimator_mean_m': {'x': 0.01861, 'y': 0.01705, 'z': 0.02217, 'xyz': 0.03522},
+ 'estimator_upper95_m': {'x': 0.02299, 'y': 0.01988, 'z': 0.02829, 'xyz': 0.04087},
+ 'estimator_rms_m': {'x': 0.02029, 'y': 0.01783, 'z': 0.02489, 'xyz': 0.03673},
+ 'estimator_rms_upper95_m': {'x': 0.02411, 'y': 0.02046, 'z': 0.03123, 'xyz': 0.04253},
+ 'estimator_max_m': {'x': 0.03202, 'y': 0.02659, 'z': 0.04917, 'xyz': 0.06129},
  'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
- 'saturated_mean': 0.008895}
+ 'saturated_mean': 0.006926}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.5913, 1.886, 0.3899, 0.3371, 0.4106, 0.9008],
- 'tracking_xyz': {'mean': 0.7526,
-                  'std': 0.5922,
+ 'tracking_xyz_m': [0.585, 1.885, 0.3718, 0.357, 0.4111, 0.9084],
+ 'tracking_xyz': {'mean': 0.7531,
+                  'std': 0.5921,
                   'upper95': 1.24,
-                  'p95': 1.64,
-                  'max': 1.886,
+                  'p95': 1.641,
+                  'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4452, 'y': 0.3468, 'z': 0.4175, 'xyz': 0.7526},
- 'estimator_mean_m': {'x': 0.4083, 'y': 0.3172, 'z': 0.4328, 'xyz': 0.7227},
- 'estimator_upper95_m': {'x': 0.5848, 'y': 0.476, 'z': 0.9019, 'xyz': 1.193},
- 'estimator_rms_m': {'x': 0.4528, 'y': 0.3629, 'z': 0.677, 'xyz': 0.8917},
- 'estimator_rms_upper95_m': {'x': 0.5871, 'y': 0.5031, 'z': 1.139, 'xyz': 1.353},
- 'estimator_max_m': {'x': 0.6441, 'y': 0.6115, 'z': 1.594, 'xyz': 1.824},
+ 'tracking_mean_m': {'x': 0.444, 'y': 0.3447, 'z': 0.4177, 'xyz': 0.7531},
+ 'estimator_mean_m': {'x': 0.4095, 'y': 0.3171, 'z': 0.433, 'xyz': 0.7235},
+ 'estimator_upper95_m': {'x': 0.5858, 'y': 0.4757, 'z': 0.9021, 'xyz': 1.194},
+ 'estimator_rms_m': {'x': 0.4538, 'y': 0.3627, 'z': 0.6771, 'xyz': 0.8922},
+ 'estimator_rms_upper95_m': {'x': 0.5882, 'y': 0.5029, 'z': 1.139, 'xyz': 1.353},
+ 'estimator_max_m': {'x': 0.6419, 'y': 0.6116, 'z': 1.594, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.02498}
+ 'saturated_mean': 0.02377}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
 PINNED_PERFECT = {'seeds': [0],
- 'tracking_xyz_m': [0.002521],
- 'tracking_xyz': {'mean': 0.002521,
+ 'tracking_xyz_m': [0.003243],
+ 'tracking_xyz': {'mean': 0.003243,
                   'std': None,
                   'upper95': None,
-                  'p95': 0.002521,
-                  'max': 0.002521,
+                  'p95': 0.003243,
+                  'max': 0.003243,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.00122, 'y': 0.002199, 'z': 0.00017, 'xyz': 0.002521},
- 'estimator_mean_m': {'x': 0.001562, 'y': 0.002174, 'z': 0.0002209, 'xyz': 0.002686},
+ 'tracking_mean_m': {'x': 0.00173, 'y': 0.002736, 'z': 0.0001969, 'xyz': 0.003243},
+ 'estimator_mean_m': {'x': 0.001398, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.001562, 'y': 0.002174, 'z': 0.0002209, 'xyz': 0.002686},
+ 'estimator_rms_m': {'x': 0.001398, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.001562, 'y': 0.002174, 'z': 0.0002209, 'xyz': 0.002686},
+ 'estimator_max_m': {'x': 0.001398, 'y': 0.002289, 'z': 0.0003525, 'xyz': 0.002705},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 
@@ -158,9 +158,9 @@ def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(fl
     # GIVEN the lap-2 xyz RMS of 12 rtk flights
     d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
     # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
-    # (measured 4.53 cm: 9 % headroom)
+    # (measured 4.70 cm: 6 % headroom)
     assert d["upper95"] < PAPER_CLAIM_M
-    # AND its caveat: not every flight is (10 of 12 under 5 cm, the worst 6.6 cm: pinned)
+    # AND its caveat: not every flight is (9 of 12 under 5 cm, the worst 6.5 cm: pinned)
     assert d["max"] > PAPER_CLAIM_M
 
 
@@ -200,7 +200,7 @@ def test_perfect_lap2_is_pinned_and_14_times_inside_the_papers_claim(flights):
     # GIVEN the perfect-sensor flight (EKF in the loop, no noise)
     (flight,) = flights["perfect"]
     _assert_pinned(pinned([flight]), PINNED_PERFECT)
-    # THEN the README's "more than 14x" margin on the paper's 0.05 m (2.52 mm: 19.8x)
+    # THEN the README's "more than 14x" margin on the paper's 0.05 m (3.24 mm: 15.4x)
     assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 14.0
     # AND no control cycle saturates
     assert flight["saturated_fraction"] == 0.0

@@ -330,6 +330,14 @@ def test_controller_name_from_statustext():
     assert rpt.describe_controller({"controller": {"type": "lqi"},
                                     "lqi": {"Q_integral_diag": [1, 2, 3]}})["Q_integral_diag"] \
         == [1, 2, 3]
+    # the disturbance observer's feedforward: said at start-up, or on in the config
+    assert rpt.disturbance_ff_from_statustext("Disturbance feedforward on\x00")
+    assert not rpt.disturbance_ff_from_statustext("quadpilot: estimator ekf, LQR at 250 Hz")
+    assert rpt.describe_controller({"controller": {"type": "lqi"},
+                                    "feedforward": {"disturbance": True}})["name"] == "lqi+dob"
+    assert rpt.describe_controller({"controller": {"type": "lqi"},
+                                    "lqi": {"Q_integral_diag": [1, 2, 3]}},
+                                   "lqi+dob")["Q_integral_diag"] == [1, 2, 3]
 
 
 def test_truth_csv_is_read_by_column_name(tmp_path):

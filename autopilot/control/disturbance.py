@@ -68,6 +68,7 @@ class DisturbanceObserver:
         #: that follows the law's own command, a loop of its own
         self.delay_frames = 0
         self._in_flight: deque[float] = deque()    # sent, not yet applied [N]
+        self._alpha = (math.nan, 0.0, 0.0)   # (dt, motor's, filter's) gains for that dt
 
     def reset(self) -> None:
         """Nothing flown: no disturbance held, no thrust modelled."""
@@ -82,35 +83,51 @@ class DisturbanceObserver:
             self._thrust_n = thrust_n
         queue = self._in_flight
         queue.append(thrust_n)
-        a = 1.0 - math.exp(-dt_s / self._tau_motor) if self._tau_motor > 0.0 else 1.0
+        a = self._gains(dt_s)[0]
         while len(queue) > self.delay_frames:
             self._thrust_n += a * (queue.popleft() - self._thrust_n)
 
-    def update(self, dt_s: float, specific_force_flu, accel_bias_flu, rotation,
+    def _gains(self, dt_s: float) -> tuple[float, float]:
+        """(motor lag's, filter's) discrete gains over `dt_s` [s] (kept for the next
+        frame of the same length: every frame but one after a gap)."""
+        cached = self._alpha
+        if cached[0] != dt_s:
+            motor = 1.0 - math.exp(-dt_s / self._tau_motor) if self._tau_motor > 0.0 else 1.0
+            filt = 1.0 - math.exp(-dt_s / self._tau) if dt_s > 0.0 else 0.0
+            cached = self._alpha = (dt_s, motor, filt)
+        return cached[1], cached[2]
+
+    def update(self, dt_s: float, specific_force_flu, accel_bias_flu, quaternion,
                velocity_enu_m_s, flying: bool) -> tuple[float, float, float]:
         """d_hat after one frame of `dt_s` [s].
 
         specific_force_flu, accel_bias_flu: the accelerometer's sample and the
-        estimator's bias of it [m/s^2, body FLU]; rotation: body FLU -> world ENU, rows
-        (3 x 3); velocity_enu_m_s: the estimate [m/s]. flying: off the ground (the
+        estimator's bias of it [m/s^2, body FLU]; quaternion: the attitude, body FLU ->
+        world ENU (w, x, y, z); velocity_enu_m_s: the estimate [m/s]. flying: off the ground (the
         ground's push is no disturbance to cancel); False resets d_hat to zero, from
         which it rises with the filter when the vehicle lifts off.
         """
         if not flying or self._thrust_n is None:
             self.value = (0.0, 0.0, 0.0)
             return self.value
-        fx, fy, fz = (a - b for a, b in zip(specific_force_flu, accel_bias_flu))
+        (ax, ay, az), (bx, by, bz) = specific_force_flu, accel_bias_flu
         vx, vy, vz = velocity_enu_m_s
-        if not all(math.isfinite(c) for c in (fx, fy, fz, vx, vy, vz)):
+        fx, fy = ax - bx, ay - by
+        fz = az - bz - self._thrust_n / self._m          # thrust is along body z
+        if not math.isfinite(fx + fy + fz + vx + vy + vz):
             return self.value          # a sample to skip: hold what is known
-        fz -= self._thrust_n / self._m                  # thrust is along body z
         k = self._drag / self._m
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation
-        d = (r00 * fx + r01 * fy + r02 * fz + k * vx,
-             r10 * fx + r11 * fy + r12 * fz + k * vy,
-             r20 * fx + r21 * fy + r22 * fz + k * vz)
-        a = 1.0 - math.exp(-dt_s / self._tau) if dt_s > 0.0 else 0.0
-        x, y, z = (h + a * (n - h) for h, n in zip(self.value, d))
+        # R f with R the quaternion's rotation (autopilot.vehicle.frames.quat_to_rotation)
+        w, qx, qy, qz = quaternion
+        dx = ((1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy - w * qz) * fy
+              + 2 * (qx * qz + w * qy) * fz + k * vx)
+        dy = (2 * (qx * qy + w * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy
+              + 2 * (qy * qz - w * qx) * fz + k * vy)
+        dz = (2 * (qx * qz - w * qy) * fx + 2 * (qy * qz + w * qx) * fy
+              + (1 - 2 * (qx * qx + qy * qy)) * fz + k * vz)
+        a = self._gains(dt_s)[1]
+        hx, hy, hz = self.value
+        x, y, z = hx + a * (dx - hx), hy + a * (dy - hy), hz + a * (dz - hz)
         n, h_max, v_max = math.hypot(x, y), self.max_horizontal_m_s2, self.max_vertical_m_s2
         if n > h_max:
             x, y = x * h_max / n, y * h_max / n

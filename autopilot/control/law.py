@@ -60,7 +60,9 @@ class LqrController:
         reproduction)."""
         self.K = np.array(K, dtype=float)
         self._e = np.empty(12)
-        self._max_tilt = max_tilt_error_rad
+        #: the tilt an error may ask for now [rad] (None: no limit); the flight core
+        #: lowers it while the vehicle takes off
+        self.max_tilt_error_rad = max_tilt_error_rad
         k = self.K
         # (position gain, velocity gain, angle gain) of the x axis (pitch torque row) and
         # the y axis (roll torque row): the tilt an error asks for is their ratio
@@ -97,7 +99,7 @@ class LqrController:
                 e[2] = above
             elif e[2] < -below:
                 e[2] = -below
-        limit = self._max_tilt
+        limit = self.max_tilt_error_rad
         for (kp, kv, ka), i in ((self._tilt_x, 0), (self._tilt_y, 1)):
             if limit is not None and ka != 0.0:
                 tilt = abs((kp * e[i] + kv * e[i + 3]) / ka)
