@@ -309,9 +309,11 @@ def _sitl_counts(stack: Stack) -> tuple[int, int, int]:
     return int(found[1]), int(found[2]), int(found[3])
 
 
-def _stop_sitl_first(stack: Stack) -> None:
+def _stop_sitl_first(stack: Stack, cable: NullModem | None = None) -> None:
     """The simulator first (its counts final, every frame it sent already in the
-    autopilot's hands), then the autopilot, cleanly (its log closed)."""
+    autopilot's hands), then the autopilot, cleanly (its log closed). Over a serial
+    `cable` the last frame may still be on the line when the simulator has exited (the
+    cable carries it at its baud): the autopilot is stopped once the line is quiet."""
     os.kill(stack.children.pids["sitl"], signal.SIGINT)
 
     def sitl_exited() -> bool:
@@ -322,6 +324,12 @@ def _stop_sitl_first(stack: Stack) -> None:
             return True
         return False
     wait_until(sitl_exited, 20.0, "the simulator to exit")
+    if cable is not None:
+        def quiet() -> bool:
+            before = cable.bytes_moved[0]
+            time.sleep(0.2)
+            return cable.bytes_moved[0] == before
+        wait_until(quiet, 10.0, "the serial line to the autopilot to fall quiet")
     assert stack.stop() == {"autopilot": 0, "sitl": 0}
 
 
@@ -422,7 +430,7 @@ def test_over_a_serial_line_the_stream_is_logged_packet_by_packet(tmp_path):
                                    "--log", str(folder)]) as stack:
             # WHEN it is flown until healthy, then stopped (the simulator first)
             stack.wait_healthy()
-            _stop_sitl_first(stack)
+            _stop_sitl_first(stack, cable)
             frames, resends, held = _sitl_counts(stack)
     # THEN every frame's HIL_SENSOR came in whole, every answer went out, and no byte of
     # the stream was left unframed
