@@ -40,6 +40,7 @@ import argparse
 import os
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 # Only what the lock needs is imported here: the flight code (numba, scipy, pymavlink:
@@ -68,7 +69,6 @@ def lock_path(params_path: Path) -> Path:
 def _with_disturbance_ff(controller, on: bool | None):
     """The controller config, with the observer's feedforward on or off as asked (None:
     as the file has it)."""
-    from dataclasses import replace
     return controller if on is None else replace(controller, disturbance_feedforward=on)
 
 

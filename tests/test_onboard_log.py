@@ -313,7 +313,7 @@ def _stop_sitl_first(stack: Stack, cable: NullModem | None = None) -> None:
     """The simulator first (its counts final, every frame it sent already in the
     autopilot's hands), then the autopilot, cleanly (its log closed). Over a serial
     `cable` the last frame may still be on the line when the simulator has exited (the
-    cable carries it at its baud): the autopilot is stopped once the line is quiet."""
+    cable carries it at its baud): the autopilot is stopped once it has read it."""
     os.kill(stack.children.pids["sitl"], signal.SIGINT)
 
     def sitl_exited() -> bool:
@@ -325,11 +325,8 @@ def _stop_sitl_first(stack: Stack, cable: NullModem | None = None) -> None:
         return False
     wait_until(sitl_exited, 20.0, "the simulator to exit")
     if cable is not None:
-        def quiet() -> bool:
-            before = cable.bytes_moved[0]
-            time.sleep(0.2)
-            return cable.bytes_moved[0] == before
-        wait_until(quiet, 10.0, "the serial line to the autopilot to fall quiet")
+        wait_until(lambda: cable.in_transit(0) == 0, 10.0,
+                   "the autopilot to read what the simulator sent")
     assert stack.stop() == {"autopilot": 0, "sitl": 0}
 
 

@@ -14,6 +14,7 @@ answered (pymavlink at the test's end).
 """
 from __future__ import annotations
 
+import fcntl
 import functools
 import json
 import math
@@ -21,8 +22,10 @@ import multiprocessing
 import os
 import re
 import signal
+import struct
 import subprocess
 import sys
+import termios
 import threading
 import time
 import tty
@@ -78,14 +81,23 @@ class NullModem:
         self.a, self.b = self.paths
         context = multiprocessing.get_context("fork")
         self._moved = context.Array("q", 2)     # bytes moved a -> b, b -> a
+        self._taken = context.Array("q", 2)     # bytes the relay has read, each way
         self._relay = context.Process(target=_relay_both, name="null-modem", daemon=True,
-                                      args=(self._masters, 10.0 / baud, self._moved))
+                                      args=(self._masters, 10.0 / baud, self._moved,
+                                            self._taken))
         self._relay.start()
 
     @property
     def bytes_moved(self) -> tuple[int, int]:
         """Bytes carried a -> b and b -> a so far."""
         return tuple(self._moved)
+
+    def in_transit(self, direction: int = 0) -> int:
+        """Bytes written at one end (0: a, 1: b) that the process at the other end has
+        not read yet: in the sender's pty, on the line, or waiting in the receiver's."""
+        src, dst = self._masters[direction], self._slaves[1 - direction]
+        return (_readable(src) + self._taken[direction] - self._moved[direction]
+                + _readable(dst))
 
     def close(self) -> None:
         self._relay.kill()
@@ -100,11 +112,17 @@ class NullModem:
         self.close()
 
 
-def _relay_both(masters: list[int], seconds_per_byte: float, moved) -> None:
+def _readable(fd: int) -> int:
+    """Bytes waiting to be read from `fd` (FIONREAD)."""
+    return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
+def _relay_both(masters: list[int], seconds_per_byte: float, moved, taken) -> None:
     """The cable's process: one thread each way, until the test's process is gone."""
     parent = os.getppid()
     threads = [threading.Thread(target=_relay, daemon=True,
-                                args=(masters[i], masters[1 - i], seconds_per_byte, moved, i))
+                                args=(masters[i], masters[1 - i], seconds_per_byte, moved,
+                                      taken, i))
                for i in (0, 1)]
     for t in threads:
         t.start()
@@ -112,12 +130,14 @@ def _relay_both(masters: list[int], seconds_per_byte: float, moved) -> None:
         time.sleep(1.0)
 
 
-def _relay(src: int, dst: int, seconds_per_byte: float, moved, direction: int) -> None:
+def _relay(src: int, dst: int, seconds_per_byte: float, moved, taken,
+           direction: int) -> None:
     """Bytes from `src` to `dst` in pieces of at most PIECE_BYTES, each delivered when its
     last byte would have crossed the line (which carries one piece after the other)."""
     line_free = time.monotonic()     # when the line has sent what it was given
     while True:
         chunk = memoryview(os.read(src, 4096))
+        taken[direction] += len(chunk)
         for start in range(0, len(chunk), PIECE_BYTES):
             piece = chunk[start:start + PIECE_BYTES]
             now = time.monotonic()
