@@ -1,14 +1,16 @@
 """Hover linearisation against the plant, and the LQR design's checks."""
 import math
 
+import control
 import numpy as np
 import pytest
+from scipy.signal import cont2discrete
 
 from autopilot.control.config import load_controller
 from autopilot.control.law import LqrController, design_controller
-from autopilot.control.linear_model import hover_linearization
+from autopilot.control.linear_model import hover_linearization, with_motor_lag, zoh_discretize
 from autopilot.control.lqr import (UnstableLoopError, design_lqr, discrete_spectral_radius,
-                                   minimum_stable_rate_hz)
+                                   dlqr_gain, minimum_stable_rate_hz)
 from autopilot.messages import Setpoint
 from autopilot.vehicle.frames import euler_to_quat, quat_to_euler
 from autopilot.vehicle.params import load_vehicle
@@ -173,3 +175,32 @@ def test_a_large_position_error_is_closed_at_the_speed_limits():
                                  speed_limits_m_s=None)
     x[0], x[1], x[2] = 12.0, 16.0, -5.0
     np.testing.assert_array_equal(paper.error(x, ref)[:3], [12.0, 16.0, -5.0])
+
+
+def test_the_design_is_python_controls_lqr():
+    # The autopilot solves the Riccati equation with scipy itself (python-control is not
+    # on its start path): K and S are control.lqr's to the last bit (it makes the same
+    # scipy call without slycot), the closed-loop poles the same to rounding
+    a, b = hover_linearization(P)
+    design = design_lqr(a, b, CFG.Q, CFG.R)
+    k, s, e = control.lqr(a, b, CFG.Q, CFG.R)
+    np.testing.assert_array_equal(design.K, k)
+    np.testing.assert_array_equal(design.S, s)
+    np.testing.assert_allclose(np.sort_complex(design.eigenvalues), np.sort_complex(e),
+                               rtol=1e-9)
+
+
+def test_the_zero_order_hold_and_the_discrete_gain_are_the_libraries():
+    # The plant with its motor lag sampled at 250 Hz: zoh_discretize is
+    # scipy.signal.cont2discrete's "zoh", dlqr_gain is control.dlqr's K
+    aa, ba = with_motor_lag(*hover_linearization(P), P.motor_time_constant_s)
+    phi, gamma = zoh_discretize(aa, ba, 0.004)
+    ref_phi, ref_gamma, *_ = cont2discrete((aa, ba, np.eye(16), 0.0), 0.004, method="zoh")
+    np.testing.assert_allclose(phi, ref_phi, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(gamma, ref_gamma, rtol=1e-12, atol=1e-15)
+    q = np.zeros((16, 16))
+    q[:12, :12] = CFG.Q * 0.004
+    k = dlqr_gain(phi, gamma, q, CFG.R * 0.004)
+    np.testing.assert_allclose(k, control.dlqr(phi, gamma, q, CFG.R * 0.004)[0],
+                               rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(np.linalg.eigvals(phi - gamma @ k))) < 1.0

@@ -3,9 +3,9 @@ import math
 
 import numpy as np
 import pytest
-from scipy.signal import freqz
+from scipy.signal import butter, freqz
 
-from autopilot.estimation.lowpass import LowPass2p
+from autopilot.estimation.lowpass import LowPass2p, butterworth2
 
 RATE_HZ, CUTOFF_HZ = 250.0, 40.0
 
@@ -27,6 +27,17 @@ def test_the_recursion_has_the_designed_gain(freq_hz):
     assert _steady_amplitude(freq_hz) == pytest.approx(abs(h[0]), rel=0.01)
     if freq_hz == CUTOFF_HZ:
         assert abs(h[0]) == pytest.approx(1 / math.sqrt(2), rel=1e-6)
+
+
+@pytest.mark.parametrize("cutoff_hz, rate_hz", [(40.0, 250.0), (30.0, 250.0), (1.0, 1000.0),
+                                                 (124.0, 250.0)])
+def test_the_closed_form_is_scipys_butterworth(cutoff_hz, rate_hz):
+    # The bilinear transform written out gives scipy.signal.butter's coefficients (its
+    # zero-pole route) to rounding, from a very low cutoff to one near Nyquist
+    b, a = butterworth2(cutoff_hz, rate_hz)
+    sb, sa = butter(2, cutoff_hz, fs=rate_hz)
+    assert b == pytest.approx(sb, rel=1e-12, abs=1e-15)
+    assert a == pytest.approx(sa, rel=1e-12, abs=1e-15)
 
 
 def test_a_constant_passes_from_the_first_sample():

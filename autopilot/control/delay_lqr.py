@@ -39,13 +39,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
-from scipy.signal import cont2discrete
 
 from autopilot.control.config import ControllerConfig
 from autopilot.control.law import LqrController
-from autopilot.control.linear_model import hover_linearization, with_motor_lag
+from autopilot.control.linear_model import hover_linearization, with_motor_lag, zoh_discretize
+from autopilot.control.lqr import dlqr_gain
 from autopilot.messages import Setpoint
 from autopilot.vehicle.params import VehicleParams
 
@@ -87,8 +86,7 @@ def _sampled_plant(vehicle: VehicleParams, rate_hz: float) -> tuple[np.ndarray, 
     """(Phi, Gamma) of [e, w] over one frame, zero-order hold on the command."""
     a, b = hover_linearization(vehicle)
     aa, ba = with_motor_lag(a, b, vehicle.motor_time_constant_s)
-    phi, gamma, *_ = cont2discrete((aa, ba, np.eye(_N_Z), 0.0), 1.0 / rate_hz, method="zoh")
-    return phi, gamma
+    return zoh_discretize(aa, ba, 1.0 / rate_hz)
 
 
 def _augmented(phi: np.ndarray, gamma: np.ndarray, d: int, frame_s: float | None = None
@@ -175,7 +173,7 @@ def design_for_delay(vehicle: VehicleParams, config: ControllerConfig, lo_frames
         q[-_N_I:, -_N_I:] = np.diag(config.q_integral_diag) * h
 
     def design(scale: float, worst: float | None, checked: tuple[int, int]) -> DelayDesign:
-        k = np.asarray(control.dlqr(a, b, q, config.R * (h * scale))[0])
+        k = dlqr_gain(a, b, q, config.R * (h * scale))
         # The margin: RADIUS_LIMIT, or just above the design's own slowest mode at its
         # delay (an LQI's integrators, about 1 1/s, sit at 0.9958 by design)
         limit = RADIUS_LIMIT

@@ -16,10 +16,12 @@ The model holds for any yaw once x/y errors are expressed in the yaw-aligned fra
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import expm
 
 from autopilot.vehicle.params import VehicleParams
 
-__all__ = ["hover_linearization", "with_motor_lag", "STATE_NAMES", "INPUT_NAMES"]
+__all__ = ["hover_linearization", "with_motor_lag", "zoh_discretize", "STATE_NAMES",
+           "INPUT_NAMES"]
 
 STATE_NAMES = ("Px", "Py", "Pz", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 INPUT_NAMES = ("T", "tau_phi", "tau_theta", "tau_psi")
@@ -57,3 +59,15 @@ def with_motor_lag(a: np.ndarray, b: np.ndarray, time_constant_s: float):
     ba = np.zeros((n + k, k))
     ba[n:, :] = np.eye(k) / time_constant_s
     return aa, ba
+
+
+def zoh_discretize(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, Gamma) of x' = A x + B u over `dt_s` [s] with u held: the top rows of
+    expm([[A, B], [0, 0]] dt), the identity ``scipy.signal.cont2discrete`` computes for
+    "zoh" (scipy.signal itself is not imported: 48 MB and 0.8 s of the start-up)."""
+    n, k = b.shape
+    m = np.zeros((n + k, n + k))
+    m[:n, :n] = a
+    m[:n, n:] = b
+    top = expm(m * dt_s)[:n]
+    return top[:, :n], top[:, n:]

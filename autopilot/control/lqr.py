@@ -1,5 +1,5 @@
 # lqr.py - LQR gain design and its checks
-"""Design K with python-control and prove it: Riccati residual and discrete stability.
+"""Design K with scipy's Riccati solvers and prove it: residual and discrete stability.
 
 The paper's law u = -K (X - X_ref) is designed in continuous time but runs as a
 sampled loop with a zero-order hold (and the motors lag behind); ``check_discrete``
@@ -9,14 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
-from scipy.signal import cont2discrete
+from scipy.linalg import solve_continuous_are, solve_discrete_are
 
-from autopilot.control.linear_model import with_motor_lag
+from autopilot.control.linear_model import with_motor_lag, zoh_discretize
 
-__all__ = ["LqrDesign", "design_lqr", "riccati_residual", "discrete_spectral_radius",
-           "minimum_stable_rate_hz", "UnstableLoopError"]
+__all__ = ["LqrDesign", "design_lqr", "dlqr_gain", "riccati_residual",
+           "discrete_spectral_radius", "minimum_stable_rate_hz", "UnstableLoopError"]
 
 
 class UnstableLoopError(RuntimeError):
@@ -41,13 +40,26 @@ def riccati_residual(a, b, q, r, s) -> float:
 
 def design_lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
                tolerance: float = 1e-8) -> LqrDesign:
-    """K = R^-1 B' S minimising the integral of x'Qx + u'Ru (``control.lqr``)."""
-    k, s, e = control.lqr(a, b, q, r)
-    k, s = np.asarray(k), np.asarray(s)
+    """K = R^-1 B' S minimising the integral of x'Qx + u'Ru.
+
+    The computation ``control.lqr`` makes without slycot (python-control, with matplotlib
+    behind it, costs the autopilot 33 MB and 0.4 s at start-up: it is imported only
+    where the PID cascade is designed).
+    """
+    s = solve_continuous_are(a, b, q, r)
+    k = np.linalg.solve(r, b.T @ s)
+    e = np.linalg.eigvals(a - b @ k)
     residual = riccati_residual(a, b, q, r, s)
     if residual > tolerance:
         raise ArithmeticError(f"Riccati residual {residual:.2e} exceeds {tolerance:.0e}")
     return LqrDesign(K=k, S=s, eigenvalues=np.asarray(e), riccati_residual=residual)
+
+
+def dlqr_gain(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """K = (R + B'SB)^-1 B'SA minimising the sum of x'Qx + u'Ru for x+ = A x + B u (what
+    ``control.dlqr`` computes without slycot)."""
+    s = solve_discrete_are(a, b, q, r)
+    return np.linalg.solve(b.T @ s @ b + r, b.T @ s @ a)
 
 
 def discrete_spectral_radius(a, b, k, rate_hz: float, motor_time_constant_s: float = 0.0):
@@ -59,7 +71,7 @@ def discrete_spectral_radius(a, b, k, rate_hz: float, motor_time_constant_s: flo
     if motor_time_constant_s > 0.0:
         a, b = with_motor_lag(a, b, motor_time_constant_s)
         k = np.hstack([k, np.zeros((k.shape[0], a.shape[0] - k.shape[1]))])
-    ad, bd, *_ = cont2discrete((a, b, np.eye(a.shape[0]), 0.0), 1.0 / rate_hz, method="zoh")
+    ad, bd = zoh_discretize(a, b, 1.0 / rate_hz)
     return float(np.max(np.abs(np.linalg.eigvals(ad - bd @ k))))
 
 

@@ -46,9 +46,8 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-from scipy.signal import butter
 
-from autopilot.estimation.lowpass import LowPass2p
+from autopilot.estimation.lowpass import LowPass2p, butterworth2
 from autopilot.messages import Setpoint
 from autopilot.vehicle.frames import euler_to_quat
 from autopilot.vehicle.params import VehicleParams
@@ -136,7 +135,7 @@ def _loop_polys(inertia_kg_m2, kp, ki, kd, motor_time_constant_s, rate_hz, d_cut
     """Numerator and denominator (numpy, descending powers of z) of ``rate_open_loop``."""
     dt = 1.0 / rate_hz
     g_num, g_den = _unit_plant(float(motor_time_constant_s), float(rate_hz))
-    b, a = butter(2, d_cutoff_hz, fs=rate_hz)
+    b, a = (np.array(c) for c in butterworth2(d_cutoff_hz, rate_hz))
     # C(z) over the common denominator (z - 1) z a(z).
     zm1 = np.array([1.0, -1.0])
     z1 = np.array([1.0, 0.0])

@@ -3,15 +3,34 @@
 
 The LQR's rate columns multiply the gyro's white noise straight into the torques;
 a 2nd-order Butterworth at a cutoff well above the closed loop's bandwidth takes
-most of that noise out for a few milliseconds of delay. Coefficients come from
-scipy.signal.butter; the per-sample recursion is plain floats (one call per IMU
-sample, where numpy's per-call cost would dominate).
+most of that noise out for a few milliseconds of delay. The coefficients are the
+bilinear transform of the analogue prototype in closed form, as PX4's LowPassFilter2p
+computes them (the same as ``scipy.signal.butter(2, ...)`` to rounding, which the tests
+check; scipy.signal would cost the autopilot 48 MB and 0.8 s of start-up for five
+numbers); the per-sample recursion is plain floats (one call per IMU sample, where
+numpy's per-call cost would dominate).
 """
 from __future__ import annotations
 
-from scipy.signal import butter
+import math
 
-__all__ = ["LowPass2p"]
+__all__ = ["LowPass2p", "butterworth2"]
+
+
+def butterworth2(cutoff_hz: float, sample_rate_hz: float
+                 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(b, a) of the 2nd-order digital Butterworth low-pass, a[0] = 1.
+
+    H(s) = 1 / (s^2 + sqrt(2) s + 1) at the pre-warped cutoff, s = (z - 1) / (w (z + 1))
+    with w = tan(pi fc / fs), so the -3 dB point falls exactly on `cutoff_hz` [Hz].
+    """
+    if not 0.0 < cutoff_hz < 0.5 * sample_rate_hz:
+        raise ValueError(f"cutoff {cutoff_hz} Hz must be in (0, {0.5 * sample_rate_hz}) Hz")
+    w = math.tan(math.pi * cutoff_hz / sample_rate_hz)
+    w2, sw = w * w, math.sqrt(2.0) * w
+    c = 1.0 + sw + w2
+    b0 = w2 / c
+    return (b0, 2.0 * b0, b0), (1.0, 2.0 * (w2 - 1.0) / c, (1.0 - sw + w2) / c)
 
 
 class LowPass2p:
@@ -28,11 +47,7 @@ class LowPass2p:
     __slots__ = ("b", "a", "_z1", "_z2", "_primed")
 
     def __init__(self, sample_rate_hz: float, cutoff_hz: float):
-        if not 0.0 < cutoff_hz < 0.5 * sample_rate_hz:
-            raise ValueError(f"cutoff {cutoff_hz} Hz must be in (0, {0.5 * sample_rate_hz}) Hz")
-        b, a = butter(2, cutoff_hz, fs=sample_rate_hz)
-        self.b = tuple(float(v) for v in b)
-        self.a = tuple(float(v) for v in a)   # a[0] == 1
+        self.b, self.a = butterworth2(cutoff_hz, sample_rate_hz)   # a[0] == 1
         self._z1 = [0.0, 0.0, 0.0]
         self._z2 = [0.0, 0.0, 0.0]
         self._primed = False
