@@ -8,6 +8,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip install --quiet --disable-pip-version-check
 RUN_STAMP := $(VENV)/.installed-run
 TEST_STAMP := $(VENV)/.installed-test
+KERNELS_STAMP := $(VENV)/.built-kernels
 # MAVProxy with --no-deps: its declared dependencies add vtk and opencv-python (~850 MB)
 # for GUI modules the tests never load (tests/test_client_mavproxy.py passes without them).
 MAVPROXY := MAVProxy==1.8.75
@@ -19,30 +20,36 @@ PAPER_OUT ?= runs/paper
 $(RUN_STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) -e .
-	# Compile the EKF's and the plant's kernels once (numba caches them beside the
-	# source), so that no process pays for it at its start.
-	$(PY) -c "import autopilot.estimation.ekf_kernels, sitl.dynamics"
+	# The plant's kernels compiled once into numba's cache, so no process pays at its start.
+	$(PY) -c "import sitl.dynamics"
 	touch $(RUN_STAMP)
 
-$(TEST_STAMP): $(RUN_STAMP) pyproject.toml Makefile
+# The EKF's kernels compiled ahead of time into an extension module (the autopilot then
+# loads neither numba nor LLVM: ~115 MB); again whenever their source changes. Without a
+# C compiler it says so, and the autopilot runs them on numba's JIT.
+$(KERNELS_STAMP): $(RUN_STAMP) autopilot/estimation/ekf_kernels.py autopilot/estimation/build_kernels.py
+	$(PY) -m autopilot.estimation.build_kernels
+	touch $(KERNELS_STAMP)
+
+$(TEST_STAMP): $(KERNELS_STAMP) pyproject.toml Makefile
 	$(PIP) -e '.[test,study]'
 	$(PIP) --no-deps $(MAVPROXY)
 	touch $(TEST_STAMP)
 
-run: $(RUN_STAMP)
+run: $(KERNELS_STAMP)
 	$(PY) -m gcs_scripts.fly_circle --spawn --out $(OUT)
 
 test: $(TEST_STAMP)
 	$(PY) -m pytest -q
 
-bench: $(RUN_STAMP)
+bench: $(KERNELS_STAMP)
 	$(PY) -m bench.bench_core --out runs/bench_core.json
 	$(PY) -m bench.bench_codec --out runs/bench_codec.json
 	$(PY) -m bench.bench_stack --out runs/bench_stack.json --core runs/bench_core.json
 	$(PY) -m bench.bench_footprint --out runs/bench_footprint.json
 
-reproduce: $(RUN_STAMP)
+reproduce: $(KERNELS_STAMP)
 	$(PY) -m experiments.reproduce_paper --out $(PAPER_OUT)
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache autopilot/estimation/_ekf_kernels_aot*.so

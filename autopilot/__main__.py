@@ -172,6 +172,8 @@ def main(argv=None) -> int:
     from autopilot.config import ConfigError
     from autopilot.control.config import load_controller
     from autopilot.control.lqr import UnstableLoopError
+    from autopilot.estimation import ekf_native
+    from autopilot.estimation.ekf import EkfConfig
     from autopilot.estimation.select import ESTIMATORS, load_estimator_config
     from autopilot.links.gcs_link import default_gcs_urls
     from autopilot.links.mavlink import (LinkRefused, LinkUnavailable, PortInUse,
@@ -236,6 +238,10 @@ def main(argv=None) -> int:
     for url in cfg.gcs_urls:
         if url.startswith("serial:") and (warning := serial_telemetry_warning(url)):
             print(f"autopilot: warning: {warning}", file=sys.stderr)
+    if isinstance(cfg.estimator, EkfConfig) and ekf_native.BUILD != ekf_native.AHEAD_OF_TIME:
+        # said because it costs the companion ~115 MB and 0.6 s of the start (docs/companion.md)
+        print(f"autopilot: warning: the EKF's kernels run on {ekf_native.BUILD}",
+              file=sys.stderr)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
           f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, signing "
           + (f"on (key file {key_path})" if signing_key else "off") + ", log "

@@ -4,7 +4,12 @@ FlightCore they build: the imports and the LQR design before the first HEARTBEAT
 out what only a rare path needs, so that the start stays as light as the flight code
 allows (bench/bench_footprint.py measures it):
 
-- the PID cascade (``--controller pid``), ``autopilot.control.pid_cascade``;
+- the PID cascade (``--controller pid``), ``autopilot.control.pid_cascade``, and what
+  only its design needs: python-control (which imports matplotlib) and scipy.signal
+  (the LQR's Riccati equations and its zero-order hold come from scipy.linalg);
+- numba and LLVM: the EKF's kernels are an extension module built ahead of time
+  (``autopilot.estimation.build_kernels``; where it could not be built they run on the JIT,
+  and ``tests/test_ekf_native.py`` says whether it should have been);
 - the delay design's worker pool (``multiprocessing``, ``concurrent.futures.process``),
   started at the first late frame of a real-time loop.
 
@@ -18,10 +23,13 @@ import sys
 
 import pytest
 
+from autopilot.estimation import ekf_native
 from tests.stack import PROJECT
 
 #: Modules the start path must not import (each is imported when its path is taken)
-LEFT_OUT = ("autopilot.control.pid_cascade", "multiprocessing", "concurrent.futures.process")
+PID_DESIGN = ("autopilot.control.pid_cascade", "control", "matplotlib", "scipy.signal")
+JIT_RUNTIME = ("numba", "llvmlite") if ekf_native.BUILD == ekf_native.AHEAD_OF_TIME else ()
+LEFT_OUT = (*PID_DESIGN, *JIT_RUNTIME, "multiprocessing", "concurrent.futures.process")
 
 _BUILD_CORE = """
 import json, sys
@@ -68,15 +76,17 @@ def test_the_start_path_leaves_out_what_only_rare_paths_need(controller):
     # GIVEN the modules python -m autopilot imports before its first HEARTBEAT
     # WHEN a fresh interpreter imports them and builds the flight core (the LQR design)
     seen = _child(_BUILD_CORE, controller, json.dumps(LEFT_OUT))
-    # THEN neither the PID cascade nor the worker pool's modules came with them
+    # THEN neither the PID cascade, its design's libraries, numba nor the worker pool's
+    # modules came with them
     assert seen == {"loaded": [], "pid": False}
 
 
 def test_the_pid_cascade_is_imported_when_it_flies():
     # GIVEN --controller pid WHEN the flight core is built
     seen = _child(_BUILD_CORE, "pid", json.dumps(LEFT_OUT))
-    # THEN the cascade flies, and only its module came: no worker pool before a delay
-    assert seen == {"loaded": ["autopilot.control.pid_cascade"], "pid": True}
+    # THEN the cascade flies, and only its module and its design's libraries came: no
+    # worker pool before a delay
+    assert seen == {"loaded": list(PID_DESIGN), "pid": True}
 
 
 def test_the_pid_cascade_takes_a_delay_design_and_a_vehicle_change():

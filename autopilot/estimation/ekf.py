@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.config import CONFIG_DIR, load_dataclass, read_toml, setting
-from autopilot.estimation.ekf_kernels import fuse_group, propagate_covariance
+from autopilot.estimation.ekf_native import fuse_group, propagate_covariance
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
 from autopilot.estimation.lowpass import LowPass2p

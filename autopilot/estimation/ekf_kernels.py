@@ -7,9 +7,12 @@ velocity fusion cost about 200 us, nearly all of it in 19x19 calls; compiled, th
 arithmetic is a few microseconds. The functions are ordinary Python too: with
 NUMBA_DISABLE_JIT=1 they run uncompiled (slowly; the EKF's unit tests pass so).
 
-Compiled at import for the one signature each declares, and cached beside this file
-(``__pycache__``): the first import of a fresh install compiles (about 2 s; ``make``
-does it once after installing), later imports load the cache.
+The autopilot runs them built ahead of time from this file (``build_kernels``, which
+``make`` runs after installing; ``ekf_native`` picks the build), so that neither numba
+nor LLVM loads into it. Imported here, they are numba's JIT of the same functions:
+compiled at import for the one signature each declares and cached beside this file
+(``__pycache__``; the first import compiles, about 2 s). That is the fallback when the
+build is missing or stale, and what the tests compare the build against.
 """
 from __future__ import annotations
 
