@@ -504,8 +504,10 @@ def stopped(e: BaseException, url: str) -> int:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    # the installed command (quadpilot-...) names itself; `python -m` runs show that form
+    invoked = os.path.basename(sys.argv[0])
     p = argparse.ArgumentParser(
-        prog="python -m gcs_scripts.fly_circle",
+        prog=invoked if invoked.startswith("quadpilot-") else "python -m gcs_scripts.fly_circle",
         description="Fly the paper's circle mission through the autopilot's GCS link and "
                     "write report.json, flight.tlog, truth.csv and tracking.png (with "
                     "--spawn also onboard/, the autopilot's own log).")

@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -102,8 +103,10 @@ _FAULT_HELP = (
 
 def parse_args(argv: list[str] | None = None) -> ServerOptions:
     """The command line as `ServerOptions` (argparse exits with status 2 on errors)."""
+    # the installed command (quadpilot-...) names itself; `python -m` runs show that form
+    invoked = os.path.basename(sys.argv[0])
     parser = argparse.ArgumentParser(
-        prog="python -m sitl",
+        prog=invoked if invoked.startswith("quadpilot-") else "python -m sitl",
         description="quadpilot simulator: the paper's quadrotor plant and sensors behind "
                     "PX4's simulator MAVLink API (UDP 127.0.0.1:4560+N, or a serial "
                     "port).")

@@ -43,7 +43,11 @@ def test_a_console_script_refuses_as_its_python_m_form_does(command, args, error
     by_module = subprocess.run([sys.executable, "-m", module, *args], capture_output=True,
                                text=True, timeout=60)
     # THEN both exit 2 (argparse's status, passed through the wrapper's sys.exit) with the
-    # same error
+    # same error, each under the name it was run by (its usage line, its error's prefix)
     assert by_script.returncode == by_module.returncode == 2
     assert error in by_script.stderr
-    assert by_script.stderr == by_module.stderr
+    assert by_script.stderr.startswith(f"usage: {command} ")
+    assert by_module.stderr.startswith(f"usage: python -m {module} ")
+    # (the usage wraps at another column with another name: the error lines are compared)
+    last = by_script.stderr.splitlines()[-1]
+    assert last.replace(command, f"python -m {module}") == by_module.stderr.splitlines()[-1]
