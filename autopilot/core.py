@@ -380,8 +380,10 @@ class FlightCore:
         dt = 0.0 if last is None else t - last
         lo, hi = self.delay.range_frames   # (the law's: the delays measured)
         observer.delay_frames = (lo + hi) // 2
+        mix = self._last_mix
         return observer.update(dt, specific_force_flu, self.estimator.accel_bias_m_s2,
-                               estimate.quaternion, estimate.velocity_m_s, flying)
+                               estimate.quaternion, estimate.velocity_m_s, flying,
+                               mix is not None and mix.saturated)
 
     def _reset_laws(self) -> None:
         """Nothing is flown (disarmed, spooling, no reference): no law keeps state."""

@@ -15,8 +15,9 @@ from autopilot.control.disturbance import TIME_CONSTANT_S, DisturbanceObserver
 from autopilot.control.flatness import thrust_attitude_rates
 from autopilot.control.trajectory import FlatOutput
 from autopilot.vehicle.params import load_vehicle
-from experiments.robustness import fly_run
+from experiments.robustness import Case, fly_run
 from sitl.server import Simulation
+from sitl.wind import Mismatch, World
 
 VEHICLE = load_vehicle()
 M, G = VEHICLE.mass_kg, VEHICLE.gravity_m_s2
@@ -107,6 +108,25 @@ def test_it_cancels_only_in_the_air_and_only_so_much():
     assert obs.update(DT, (5.0, 0.0, G), ZERO, LEVEL, ZERO, True) == ZERO
 
 
+def test_it_holds_what_it_knows_while_the_mixer_gives_up_part_of_the_command():
+    # GIVEN an observer that has found a steady push East of 0.1 g
+    obs = _hovering()
+    for _ in range(5000):
+        obs.update(DT, (0.1 * G, 0.0, G), ZERO, LEVEL, ZERO, True)
+    held = obs.value
+    assert held[0] == pytest.approx(0.1 * G, rel=1e-9)
+    # WHEN the push doubles while the mixer saturates THEN d_hat does not follow it
+    for _ in range(100):
+        assert obs.update(DT, (0.2 * G, 0.0, G), ZERO, LEVEL, ZERO, True, hold=True) == held
+    # AND once the mixer delivers again it does, with the filter's time constant
+    frames = round(TIME_CONSTANT_S / DT)
+    for _ in range(frames):
+        d = obs.update(DT, (0.2 * G, 0.0, G), ZERO, LEVEL, ZERO, True)
+    assert d[0] == pytest.approx(0.1 * G + 0.1 * G * (1.0 - math.exp(-1.0)), rel=1e-9)
+    # AND on the ground it is zero, hold or not
+    assert obs.update(DT, (0.2 * G, 0.0, G), ZERO, LEVEL, ZERO, False, hold=True) == ZERO
+
+
 def test_the_feedforward_tilts_into_a_push_as_far_as_it_pushes():
     # GIVEN hover at yaw 0 and a push of 0.1 g East (ENU x)
     hover = FlatOutput(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.0)
@@ -150,3 +170,26 @@ def test_the_combined_world_is_flown_as_close_as_the_nominal_one():
     assert with_it < 0.10
     assert with_it < without / 5.0
     assert with_it < 1.25 * nominal
+
+
+def test_a_vehicle_at_its_thrust_limit_in_a_strong_wind_is_not_swung_into_the_ground():
+    # GIVEN 30 % heavier than believed (thrust-to-weight 1.54) in an 8 m/s wind with
+    # light turbulence, rtk, seed 0, armed at 3 s: the world where the observer, following
+    # the drag its own tilt made while the rotors were at their limits, swung the
+    # attitude 15-47 deg and hit the ground 12 s after arming
+    world = World(wind_ned_m_s=(8.0, 0.0, 0.0), turbulence="light",
+                  mismatch=Mismatch(mass_scale=1.3))
+    config = replace(load_controller(), type="lqr", disturbance_feedforward=True)
+    log, _, _ = sensor_flight.fly_with_sensors("rtk", 0, 2, controller=config, ground_s=3.0,
+                                               make_simulation=Case(world=world).simulation)
+    steady = sensor_flight.summary(log)["tracking_rms_m"]["xyz"]
+    flying = log.armed > 0
+    print(f"30 % heavy, 8 m/s: armed until {log.time_s[flying][-1]:.1f} s, circle "
+          f"{log.circle_from_s:.1f}-{log.circle_to_s:.1f} s, RMS {1e3 * steady:.1f} mm")
+    # THEN holding d_hat while the mixer saturates keeps it flying: it flies both laps
+    # and lands (disarmed after the circle), and tracks inside issue 12's 0.10 m
+    # (measured 39.3 mm)
+    assert log.time_s[flying][-1] > log.circle_to_s
+    assert np.min(log.true_position_m[(log.time_s >= log.circle_from_s)
+                                      & (log.time_s <= log.circle_to_s), 2]) > 0.5
+    assert steady < 0.10

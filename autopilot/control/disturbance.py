@@ -98,17 +98,25 @@ class DisturbanceObserver:
         return cached[1], cached[2]
 
     def update(self, dt_s: float, specific_force_flu, accel_bias_flu, quaternion,
-               velocity_enu_m_s, flying: bool) -> tuple[float, float, float]:
+               velocity_enu_m_s, flying: bool, hold: bool = False) -> tuple[float, float, float]:
         """d_hat after one frame of `dt_s` [s].
 
         specific_force_flu, accel_bias_flu: the accelerometer's sample and the
         estimator's bias of it [m/s^2, body FLU]; quaternion: the attitude, body FLU ->
         world ENU (w, x, y, z); velocity_enu_m_s: the estimate [m/s]. flying: off the ground (the
         ground's push is no disturbance to cancel); False resets d_hat to zero, from
-        which it rises with the filter when the vehicle lifts off.
+        which it rises with the filter when the vehicle lifts off. hold: the mixer gave
+        up part of the last command; d_hat is held, as the LQI's integrators are
+        (conditional integration). Why: the airframe's drag grows with the tilt into a
+        wind, so while the rotors cannot deliver more, following d_hat closes a loop
+        tilt -> drag -> d_hat -> tilt at their limits (30 % heavy in an 8 m/s wind it
+        swung the attitude 15-47 deg every 1.6 s into the ground, in 3 of 12 flights;
+        held, 12 of 12 flew).
         """
         if not flying or self._thrust_n is None:
             self.value = (0.0, 0.0, 0.0)
+            return self.value
+        if hold:
             return self.value
         (ax, ay, az), (bx, by, bz) = specific_force_flu, accel_bias_flu
         vx, vy, vz = velocity_enu_m_s
