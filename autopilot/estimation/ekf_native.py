@@ -28,8 +28,8 @@ def load(module: str = f"autopilot.estimation.{MODULE_NAME}"):
             return built, AHEAD_OF_TIME
         reason = "built from another ekf_kernels.py"
     from autopilot.estimation import ekf_kernels
-    return ekf_kernels, f"numba JIT ({MODULE_NAME} {reason}: python -m " \
-                        "autopilot.estimation.build_kernels)"
+    return ekf_kernels, (f"numba JIT ({MODULE_NAME} {reason}: "
+                         "python -m autopilot.estimation.build_kernels)")
 
 
 _kernels, BUILD = load()
