@@ -3,13 +3,16 @@ the loader that picks one (``autopilot.estimation.build_kernels``, ``ekf_native`
 from __future__ import annotations
 
 import importlib
+import os
 import shutil
+import subprocess
 import sys
 
 import numpy as np
 import pytest
 
 from autopilot.estimation import build_kernels, ekf_kernels, ekf_native
+from tests.stack import PROJECT, free_udp_port
 
 needs_compiler = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                     reason="no C compiler: the JIT flies (build_kernels)")
@@ -76,3 +79,46 @@ def test_the_installed_build_is_the_one_flown():
     # make builds the module beside the source after installing: this interpreter runs it
     assert ekf_native.BUILD == ekf_native.AHEAD_OF_TIME
     assert ekf_native.fuse_group is not ekf_kernels.fuse_group
+
+
+#: python -m autopilot with the built module hidden (an import of it fails, as when it
+#: was never built), or not
+_START = """
+import runpy, sys
+if sys.argv.pop(1) == "hide":
+    sys.modules["autopilot.estimation." + {name!r}] = None
+runpy.run_module("autopilot", run_name="__main__", alter_sys=True)
+"""
+
+
+def _start_line(tmp_path, hide: bool) -> str:
+    """What the autopilot writes to stderr up to its start line (links open), then stopped."""
+    args = [sys.executable, "-c", _START.format(name=build_kernels.MODULE_NAME),
+            "hide" if hide else "keep", "--params", str(tmp_path / "params.txt"),
+            "--sim", f"udp:127.0.0.1:{free_udp_port()}",
+            "--gcs", f"udpout:127.0.0.1:{free_udp_port()}"]
+    proc = subprocess.Popen(args, cwd=PROJECT, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "XDG_STATE_HOME": str(tmp_path)})
+    lines = []
+    try:
+        for line in proc.stderr:       # (a stuck start fails on the timeout below)
+            lines.append(line)
+            if line.startswith("autopilot: system"):
+                break
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    return "".join(lines)
+
+
+@needs_compiler
+def test_the_autopilot_says_when_its_kernels_run_on_the_jit(tmp_path):
+    # GIVEN the built kernels hidden from a start WHEN the autopilot starts
+    said = _start_line(tmp_path / "hidden", hide=True)
+    # THEN before its start line it warns that the EKF runs on the JIT, and why
+    assert "autopilot: warning: the EKF's kernels run on numba JIT (" \
+           f"{build_kernels.MODULE_NAME} not built" in said
+    assert said.rstrip().splitlines()[-1].startswith("autopilot: system")
+    # AND with them there it says nothing of it
+    said = _start_line(tmp_path / "kept", hide=False)
+    assert "kernels" not in said and "autopilot: system" in said
