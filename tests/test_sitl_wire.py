@@ -332,13 +332,17 @@ def test_in_real_time_the_timesync_answer_is_the_links_round_trip(sitl, answerer
     assert sim.stop() == 0
     # THEN each measured delay is the 20 ms round trip, waited to the frame on which the
     # simulator next takes commands in, whole frames: typically 20 or 24 ms (one 4 ms
-    # frame more); a loaded machine makes some answers later (40 ms allowed: 2x), and
-    # one that made the simulated clock slip (it stands still, never bursts) measures
-    # a round trip across the slip that much shorter (a fresh clone's suite measured
-    # 16 ms once, its log lost: most likely so)
+    # frame more); a loaded machine makes some answers later (40 ms allowed: 2x). One
+    # frame less, 16 ms, is a race of the loop (sitl.server._realtime): frame k goes
+    # out at its wall time plus c (sensing, encoding), so the answer is due at that
+    # + 20 ms; commands are taken in after each sleep, at frame k+5's wall time plus
+    # the sleep's overshoot o, for the step out of frame k+4. When o > c the answer is
+    # taken in there, at frame k+4's sim time: 16 ms (measured with no clock slip,
+    # 2026-12-18). A round trip across a slipped clock (it stands still, never bursts)
+    # measures that much shorter again.
     slipped = re.search(r"clock slips \d+ \(([0-9.]+) s\)", sim.log)
     assert slipped, sim.log[-1000:]
-    shortest = 20.0 - 4.0 * math.ceil(float(slipped.group(1)) * 1e3 / 4.0 - 1e-9)
+    shortest = 16.0 - 4.0 * math.ceil(float(slipped.group(1)) * 1e3 / 4.0 - 1e-9)
     assert len(delays_ms) == 20
     assert all(shortest <= d <= 40.0 and d % 4.0 == 0.0 for d in delays_ms), \
         (delays_ms, slipped.group(0))
