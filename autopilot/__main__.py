@@ -75,9 +75,10 @@ def _with_disturbance_ff(controller, on: bool | None):
 def main(argv=None) -> int:
     # the installed command (quadpilot-...) names itself; `python -m` runs show that form
     invoked = os.path.basename(sys.argv[0])
-    parser = argparse.ArgumentParser(prog=invoked if invoked.startswith("quadpilot-") else "python -m autopilot", description=(
-        "quadpilot autopilot: estimator, LQR and mixer behind PX4's simulator API, "
-        "serving ground stations over MAVLink"))
+    parser = argparse.ArgumentParser(
+        prog=invoked if invoked.startswith("quadpilot-") else "python -m autopilot",
+        description=("quadpilot autopilot: estimator, LQR and mixer behind PX4's simulator "
+                     "API, serving ground stations over MAVLink"))
     parser.add_argument("--config", type=Path, default=CONFIG_DIR,
                         help="folder with vehicle.toml, controller.toml, estimator.toml")
     parser.add_argument("--sim", default=None,

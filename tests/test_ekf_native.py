@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -99,13 +100,18 @@ def _start_line(tmp_path, hide: bool) -> str:
             "--gcs", f"udpout:127.0.0.1:{free_udp_port()}"]
     proc = subprocess.Popen(args, cwd=PROJECT, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "XDG_STATE_HOME": str(tmp_path)})
+    # A start that never writes its start line is killed (stderr then ends), not waited
+    # on forever: a failure bound, not a timing the test relies on
+    guard = threading.Timer(120.0, proc.kill)
+    guard.start()
     lines = []
     try:
-        for line in proc.stderr:       # (a stuck start fails on the timeout below)
+        for line in proc.stderr:
             lines.append(line)
             if line.startswith("autopilot: system"):
                 break
     finally:
+        guard.cancel()
         proc.terminate()
         proc.wait(timeout=30)
     return "".join(lines)

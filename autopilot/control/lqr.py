@@ -43,8 +43,8 @@ def design_lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
     """K = R^-1 B' S minimising the integral of x'Qx + u'Ru.
 
     The computation ``control.lqr`` makes without slycot (python-control, with matplotlib
-    behind it, costs the autopilot 33 MB and 0.4 s at start-up: it is imported only
-    where the PID cascade is designed).
+    behind it, would cost the autopilot about 33 MB and 0.3 s at start-up: it is
+    imported only where the PID cascade is designed).
     """
     s = solve_continuous_are(a, b, q, r)
     k = np.linalg.solve(r, b.T @ s)
