@@ -42,6 +42,9 @@ __all__ = ["AutopilotConfig", "Autopilot"]
 HEARTBEAT_PERIOD_S = 1.0        # wall clock
 GCS_POLL_PERIOD_S = 0.002       # wall clock: ground stations are served at 500 Hz
 SIM_SILENCE_S = 2.0             # wall clock: say so when the simulator stops talking
+#: wall clock: the HEARTBEAT tells the state the last answer flew for this long after it
+#: (a lockstep simulator held disarmed resends its frame every 20 ms)
+FLOWN_STATE_S = 0.1
 FRAME_BUDGET_US = 4000.0        # one simulator frame (250 Hz): a cycle's budget in real time
 OVERRUN_WARN_S = 10.0           # wall clock: the longest a new overrun goes unsaid
 #: Said at start-up after the law's text when the disturbance observer's feedforward flies
@@ -51,13 +54,15 @@ FAILING_FRAMES_LIMIT = 50       # frame-path errors in a row (0.2 s) that end th
 MAX_FRAME_JUMP_US = 1_000_000   # a sensor frame this far ahead of the last is suspect ...
 JUMP_CONFIRM_FRAMES = 3         # ... until this many in a row continue it
 #: Where a control cycle's wall time goes (``--stage-times``): waiting for the frame,
-#: decoding it, the estimator (prediction and fusions), the rest of the core (commander,
-#: reference, LQR, mixer), encoding the answer, sending it (the system call; in lockstep
-#: it may include the simulator's turn on this core), telemetry (snapshot, build, send),
+#: decoding it, the estimator (prediction and fusions), the control (reference, LQR,
+#: mixer), encoding the answer, sending it (the system call; in lockstep it may include
+#: the simulator's turn on this core), then, the answer out, telemetry (snapshot, build,
+#: send), the commander's judgement of the frame (failsafes, landed detection, modes),
 #: and the ground stations served since the last frame.
-STAGES = ("wait", "decode", "estimate", "control", "encode", "send", "publish", "gcs")
+STAGES = ("wait", "decode", "estimate", "control", "encode", "send", "publish", "supervise",
+          "gcs")
 #: The autopilot's own work in a cycle (cpu_per_frame_us): all but the waits.
-CPU_STAGES = ("decode", "estimate", "control", "encode", "publish", "gcs")
+CPU_STAGES = ("decode", "estimate", "control", "encode", "publish", "supervise", "gcs")
 
 
 @dataclass
@@ -118,6 +123,9 @@ class Autopilot:
         self._announced_state = None
         self.times = StageTimes(STAGES, cpu_stages=CPU_STAGES)
         self._idle_from_ns = self._gcs_ns = self._estimate_ns = 0
+        self._answered_usec = -1     # the frame last answered [us, simulated]
+        self._flown_state: tuple | None = None   # (armed, mode, system status) it flew
+        self._flown_wall_s = -math.inf           # when [s, wall clock]
         self.core.status.append((mavlink.MAV_SEVERITY_INFO,
                                  f"quadpilot: estimator {self.core.estimator.name}, "
                                  f"{cfg.controller.type.upper()} at "
@@ -156,16 +164,16 @@ class Autopilot:
         silent_reported = False
         while self.running:
             now = time.monotonic()
-            cmd = self.core.commander
-            state = (cmd.armed, cmd.mode, cmd.system_status)
+            state = self._heartbeat_state()
             if now >= next_heartbeat or state != self._announced_state:
                 # 1 Hz on the wall clock, and at once when arming, mode or system status
                 # change (a failsafe), so a ground station sees it without waiting a
                 # second (many sim seconds).
                 self._announced_state = state
+                armed, mode, system_status = state
                 self.sim.send_heartbeat()
-                self.gcs.send(telemetry.heartbeat(self.gcs.mav, cmd.mode.custom_mode, cmd.armed,
-                                                  cmd.system_status))
+                self.gcs.send(telemetry.heartbeat(self.gcs.mav, mode.custom_mode, armed,
+                                                  system_status))
                 next_heartbeat = now + HEARTBEAT_PERIOD_S
             self._idle_from_ns = time.perf_counter_ns()
             frames = self.sim.receive(0.05)
@@ -309,16 +317,36 @@ class Autopilot:
                                           "Frame path failing: terminating")
             self.core.command = (0.0, 0.0, 0.0, 0.0)
         self.last_frame_usec = max(self.last_frame_usec, frame.time_usec)
-        self._answer_again(frame)
+        if self._answered_usec != frame.time_usec:   # (the commander's turn raised)
+            self._answer_again(frame)
 
     def _answer_again(self, frame: SensorFrame) -> None:
         """Answer `frame` with the last command, computing nothing new."""
         self.sim.send_actuators(frame.time_usec, self.core.command, self.core.commander.armed)
+        self._answered(frame)
+
+    def _answered(self, frame: SensorFrame) -> None:
+        """`frame`'s answer has gone out, flying the commander's state as it is now."""
+        cmd = self.core.commander
+        self._answered_usec = frame.time_usec
+        self._flown_state = (cmd.armed, cmd.mode, cmd.system_status)
+        self._flown_wall_s = time.monotonic()
+
+    def _heartbeat_state(self) -> tuple:
+        """(armed, mode, system status) for the HEARTBEAT: as the last answer flew it while
+        the simulator talks, so that a decision the commander took after an answer is
+        heard with the next, which flies it (the flight's truth then ends on the disarm
+        frame, written before anyone hears of the disarm); else as the commander holds
+        it (no frames: a command's effect is heard at once)."""
+        if time.monotonic() - self._flown_wall_s <= FLOWN_STATE_S:
+            return self._flown_state
+        cmd = self.core.commander
+        return cmd.armed, cmd.mode, cmd.system_status
 
     def _control_frame(self, frame: SensorFrame) -> None:
         core, clock = self.core, time.perf_counter_ns
         t_control = clock()
-        command = core.control(frame, time.monotonic())
+        command = core.control(frame)
         t_encode = clock()
         answer = self.sim.actuators(frame.time_usec, command, core.commander.armed)
         t_send = clock()
@@ -327,16 +355,23 @@ class Autopilot:
         # (its frame, not ours: "send" in the stage times).
         cycle_us = (t_send - frame.received_ns) * 1e-3
         self.sim.send_datagram(answer)
+        self._answered(frame)
         t_sent = clock()
-        self.cycles.add(cycle_us)
-        self.load.add(cycle_us)
+        # Telemetry first: it tells the state this answer flies, not what the commander
+        # decides next (that is flown, and told, with the next answer)
         for msg in self.publisher.publish(core.snapshot()):
             self.gcs.send(msg)
+        t_published = clock()
+        core.supervise(frame, time.monotonic())
+        t_supervised = clock()
+        self.cycles.add(cycle_us)
+        # The budget holds the frame's own work: the answer's latency and the commander's
+        self.load.add(cycle_us + (t_supervised - t_published) * 1e-3)
         self._warn_if_behind()
         wait = max(0, frame.received_ns - self._idle_from_ns)
         stages = (wait, t_control - self._estimate_ns - frame.received_ns, self._estimate_ns,
                   t_encode - t_control, t_send - t_encode, t_sent - t_send,
-                  clock() - t_sent, self._gcs_ns)
+                  t_published - t_sent, t_supervised - t_published, self._gcs_ns)
         self.times.add(sum(stages), *stages)
         self._gcs_ns = 0
 

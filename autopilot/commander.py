@@ -384,8 +384,8 @@ class Commander:
         """Failsafes, landed detection, auto-disarm, offboard loss, end of takeoff.
 
         reference: the reference flown last (FlatOutput or None; the flight core gives
-        the frame before's: this update may switch the source, and the new one starts
-        from where the old one was).
+        the one of the frame it just flew: this update may switch the source, and the
+        new one starts from where the old one was).
         thrust_share: the collective thrust last commanded over hover thrust (None:
         unknown; then only the height tells a landing).
         setpoints_streaming: an offboard setpoint came within offboard_loss_s (the

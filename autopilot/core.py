@@ -1,12 +1,17 @@
 # core.py - the flight core: a sensor frame in, a rotor command and a snapshot out (no I/O)
-"""Everything that flies, as one pure object: estimator -> commander -> navigator (the
-reference, evaluated once per frame: the one call that moves a mission's clock) ->
-flatness setpoint (less what the disturbance observer measures the world adds) -> LQR
+"""Everything that flies, as one pure object: estimator -> navigator (the reference,
+evaluated once per frame: the one call that moves a mission's clock) -> flatness
+setpoint (less what the disturbance observer measures the world adds) -> LQR
 (redesigned for the loop's measured delay when there is one,
-`autopilot.control.delay_lqr`) -> inverse mixer. No sockets, no clock of its own: the
-simulated time comes with each frame, and the wall clock (offboard setpoint liveness,
-a link's judgement) is passed in as data, so a lockstep flight is the same whatever
-the wall clock does.
+`autopilot.control.delay_lqr`) -> inverse mixer: the rotor command. Then, once the
+command is out, the commander (failsafes, landed and crash detection, mode changes,
+a mission's items reached) judges the frame just flown; what it decides is flown from
+the next frame on, 4 ms later. PX4 splits it the same way: its commander is a task of
+its own at 100 Hz, apart from the rate loop, and the controllers fly the last
+vehicle_control_mode it published. No sockets, no clock of its own: the simulated time
+comes with each frame, and the wall clock (offboard setpoint liveness, a link's
+judgement) is passed in as data, so a lockstep flight is the same whatever the wall
+clock does.
 
 The process (``autopilot.app``), ``experiments.sensor_flight`` and the benchmarks all
 fly this object, so an in-process figure is the same code without the sockets.
@@ -63,8 +68,9 @@ MIN_ERROR_TILT_RAD = math.radians(5.0)   # what an error may always ask for [rad
 class FlightCore:
     """One vehicle's flight software without its links.
 
-    Per frame: ``estimate(frame)`` for every new frame, ``control(frame, wall_s)`` on
-    the newest (``step`` does both); ``snapshot()`` says what happened.
+    Per frame: ``estimate(frame)`` for every new frame, ``control(frame)`` on the
+    newest, and once its command has gone out ``supervise(frame, wall_s)`` (``step``
+    does all three); ``snapshot()`` says what happened.
     """
 
     def __init__(self, vehicle: VehicleParams, controller: ControllerConfig,
@@ -141,14 +147,18 @@ class FlightCore:
 
     # -- per frame ---------------------------------------------------------------------
     def step(self, frame: SensorFrame, wall_s: float) -> tuple[float, ...]:
-        """Estimate on `frame`, then control on it; the rotor command [0..1 of max]."""
+        """Estimate on `frame`, control on it, supervise it; the rotor command [0..1 of
+        max]."""
         self.estimate(frame)
-        return self.control(frame, wall_s)
+        command = self.control(frame)
+        self.supervise(frame, wall_s)
+        return command
 
     def estimate(self, frame: SensorFrame) -> None:
-        """Feed the frame's samples to the estimator, in their order (every frame)."""
+        """Feed the frame's samples to the estimator, in their order (every frame). Its
+        covariance and fusion wait for `supervise` (or the next frame's `estimate`)."""
         est = self.estimator
-        est.predict(frame.imu)
+        est.propagate(frame.imu)
         if frame.gps is not None:
             est.update_gps(frame.gps)
             self._gps = frame.gps
@@ -159,11 +169,11 @@ class FlightCore:
         if frame.mag is not None:
             est.update_mag(frame.mag)
 
-    def control(self, frame: SensorFrame, wall_s: float,
+    def control(self, frame: SensorFrame,
                 flown_on: StateEstimate | None = None) -> tuple[float, ...]:
-        """Commander, reference, LQR and mixer on the newest estimate.
+        """Reference, LQR and mixer on the newest estimate, in the modes and with the
+        decisions the commander took on the frame before: the rotor command.
 
-        wall_s: the wall clock [s] now (monotonic), for offboard setpoint liveness.
         flown_on: a state to fly on instead of the estimator's (experiments that fly the
         estimator open loop give the true state: commander, navigator and LQR then see
         it); None: the estimate."""
@@ -174,10 +184,20 @@ class FlightCore:
         shift = self.estimator.take_reset_shift()
         if shift is not None and flown_on is None and self.commander.armed:
             self._reset_blend.start(t, shift)
-        self._update_commander(t, estimate, wall_s, True, frame.imu.accel_m_s2)
         self.command = self._rotor_command(t, estimate, frame.imu.accel_m_s2)
-        self._mission_events(t)
         return self.command
+
+    def supervise(self, frame: SensorFrame, wall_s: float) -> None:
+        """The estimator's covariance and a queued fusion, the commander on the frame
+        `control` just flew (its estimate, reference and mix), then the mission's items
+        reached; flown from the next frame on. Off the path from a frame to its command:
+        the caller sends that first.
+
+        wall_s: the wall clock [s] now (monotonic), for offboard setpoint liveness."""
+        t = self._frame_time_s
+        self.estimator.settle()   # (the next frame's estimate holds its fusion)
+        self._update_commander(t, self._estimate, wall_s, True, frame.imu.accel_m_s2)
+        self._mission_events(t)
 
     def loop_delays(self, delays_s) -> None:
         """Loop delays measured on the simulator link [s, simulated]: the time from a

@@ -38,7 +38,8 @@ class CycleHistogram:
 
 class CycleLoad:
     """The share of its budget a cycle uses, smoothed over about `frames` cycles, and
-    the cycles that ran over the budget (real-time mode: each is a late command).
+    the cycles that ran over the budget (real-time mode: each is a late command, its own
+    or, when the work after the answer overran, the next).
 
     Parameters
     ----------

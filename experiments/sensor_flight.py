@@ -128,12 +128,14 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
             e = est.estimate()
             truth = StateEstimate(t, tuple(truth_p), tuple(x[3:6]), tuple(x[6:10]),
                                   quat_to_euler(x[6:10]), tuple(x[10:13]), e.healthy)
-        controls = core.control(frame, 0.0, truth)
+        controls = core.control(frame, truth)
+        armed = ARMED_FLAG if core.commander.armed else 0   # as the process answers
+        core.supervise(frame, 0.0)                          # once the answer is out
         if not flown and t >= ground_s and core.commander.armable:
             flown = _start_mission(core, laps, log)
         elif flown and not core.commander.armed and duration_s is None:
             break
-        sim.command(list(controls), ARMED_FLAG if core.commander.armed else 0)
+        sim.command(list(controls), armed)
         snap = core.snapshot()
         if truth is None:
             e = snap.estimate

@@ -6,7 +6,8 @@ SYS_STATUS.load reports the share of the budget, and a STATUSTEXT says it. (Work
 through a backlog frame by frame sent each command one more frame late: the lag that
 crashed a real-time flight on a loaded machine.) A frame with a NaN sample: refused,
 counted, answered with the last command, nothing estimated on it. A bug on the frame
-path: answered, counted, said; the process lives.
+path: answered (once), counted, said; the process lives. The commander judges a frame
+after its answer has gone out.
 
 In-process: a real Autopilot on loopback sockets, fed frames made by the simulator's own
 Simulation and decoded by SimDecoder, its outgoing link replaced by a recorder.
@@ -164,23 +165,85 @@ def test_a_frame_with_a_nan_sample_is_refused_counted_and_answered_with_the_last
     assert ap.core.estimator.estimate().time_s == pytest.approx(after.imu.time_s)
 
 
-def test_an_error_on_the_frame_path_is_answered_counted_and_said(rig, monkeypatch):
+@pytest.mark.parametrize("stage", ["estimate", "supervise"])
+def test_an_error_on_the_frame_path_is_answered_once_counted_and_said(rig, monkeypatch, stage):
     ap, frames, sent = rig
     (first, second) = frames(2)
     ap._on_frames([first])
 
     def boom(*_):
         raise RuntimeError("a bug")
-    monkeypatch.setattr(ap.core, "estimate", boom)
-    # WHEN handling a frame raises (the loop's try/except around _on_frames hands it on)
+    monkeypatch.setattr(ap.core, stage, boom)
+    # WHEN handling a frame raises (the loop's try/except around _on_frames hands it on):
+    # before its answer (the estimator) or after it (the commander's turn)
     try:
         ap._on_frames([second])
     except RuntimeError:
         ap._frame_failed(second)
-    # THEN the frame is answered with the last command, counted and said
-    assert sent[-1] == (second.time_usec, sent[0][1])
+    # THEN the frame is answered once (a second answer would reach a lockstep simulator
+    # as stale): before the answer, with the last command; the error counted and said
+    assert [usec for usec, _ in sent] == [first.time_usec, second.time_usec]
+    if stage == "estimate":
+        assert sent[-1][1] == sent[0][1]
     assert ap.frame_errors == 1
     assert any("Internal error #1 on a sensor frame" in t for _, t in ap.core.commander.status)
+
+
+def test_the_answer_goes_out_before_the_commander_judges_the_frame(rig, monkeypatch):
+    ap, frames, sent = rig
+    for frame in frames(5):
+        ap._on_frames([frame])
+    supervise, seen = ap.core.supervise, []
+
+    def recording(frame, wall_s):
+        seen.append((frame.time_usec, list(sent)))   # what had gone out by then
+        supervise(frame, wall_s)
+    monkeypatch.setattr(ap.core, "supervise", recording)
+    # WHEN a frame is handled
+    (frame,) = frames(1)
+    ap._on_frames([frame])
+    # THEN the commander ran once, on it, after its answer had been handed to the link:
+    # the path from a frame to its command holds no failsafe or mode logic
+    assert [usec for usec, _ in seen] == [frame.time_usec]
+    assert seen[0][1][-1][0] == frame.time_usec and sent[-1][0] == frame.time_usec
+
+
+def test_a_decision_of_the_commanders_turn_is_heard_with_the_answer_that_flies_it(
+        rig, monkeypatch):
+    ap, frames, sent = rig
+    core = ap.core
+    for frame in frames(250):
+        ap._on_frames([frame])
+    assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         [1] + [math.nan] * 6, core.time_s) == M.MAV_RESULT_ACCEPTED
+    (armed_frame,) = frames(1)
+    ap._on_frames([armed_frame])
+    assert ap._heartbeat_state()[0] is True
+    supervise = core.supervise
+
+    def disarming(frame, wall_s):
+        supervise(frame, wall_s)
+        core.commander.disarm(core.time_s, reason="test")
+    monkeypatch.setattr(core, "supervise", disarming)
+    # WHEN the commander disarms in its turn after a frame's (armed) answer
+    (decided,) = frames(1)
+    ap._on_frames([decided])
+    monkeypatch.setattr(core, "supervise", supervise)
+    # THEN the HEARTBEAT still tells the state that answer flew: armed (the simulator
+    # has not yet been told; the flight's truth must end on the frame that is)
+    assert not core.commander.armed and ap._heartbeat_state()[0] is True
+    # AND the next answer flies the disarm (motors off), and from then on it is told
+    (next_frame,) = frames(1)
+    ap._on_frames([next_frame])
+    assert sent[-1] == (next_frame.time_usec, [0.0] * 4)
+    assert ap._heartbeat_state()[0] is False
+    # AND with the simulator silent the commander's own state is told (a command's
+    # effect is heard without frames)
+    assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         [1] + [math.nan] * 6, core.time_s) == M.MAV_RESULT_ACCEPTED
+    assert ap._heartbeat_state()[0] is False
+    ap._flown_wall_s -= 1.0
+    assert ap._heartbeat_state()[0] is True
 
 
 def test_on_the_ground_a_horizontal_error_does_not_tilt_the_vehicle(rig):

@@ -103,10 +103,10 @@ def test_a_heavier_vehicle_sags_under_the_lqr_and_not_under_the_lqi():
     print(f"+20 % mass, steady RMS z: lqr {1e3 * lqr['z']:.2f} mm, lqi {1e3 * lqi['z']:.2f} mm; "
           f"xyz: lqr {1e3 * lqr['xyz']:.2f} mm, lqi {1e3 * lqi['xyz']:.2f} mm")
     # THEN the paper's LQR holds it the hand-computed 29.0 mm low (5 % for the climb's
-    # and the circle's own small errors: 29.18 mm measured), the LQI within 1 mm
+    # and the circle's own small errors: 29.13 mm measured), the LQI within 1 mm
     assert lqr["z"] == pytest.approx(0.0290, rel=0.05)
     assert lqi["z"] < 1e-3
-    assert lqi["xyz"] < 5e-3      # measured 3.31 mm (3.11 mm at the right mass)
+    assert lqi["xyz"] < 5e-3      # measured 3.27 mm
 
 
 def test_a_weight_changed_by_parameter_redesigns_the_lqi(tmp_path):
@@ -133,10 +133,10 @@ def test_the_pid_cascade_flies_the_mission_through_the_flight_core():
     heavy = fly_heavier("pid", 1.2)
     print(f"pid: nominal RMS xyz {1e3 * nominal['xyz']:.2f} mm; +20 % mass: z "
           f"{1e3 * heavy['z']:.2f} mm, xyz {1e3 * heavy['xyz']:.2f} mm")
-    # THEN it tracks the circle (measured 2.48 mm, the LQR's 3.24 mm), and its velocity
-    # integrator takes up the wrong mass in height (measured 0.16 mm; the paper's LQR
+    # THEN it tracks the circle (measured 2.55 mm, the LQR's 3.47 mm), and its velocity
+    # integrator takes up the wrong mass in height (measured 0.23 mm; the paper's LQR
     # sags 29 mm); the heavier vehicle lags in x, y until the horizontal velocity
-    # integrators catch up (measured 22.0 mm xyz)
+    # integrators catch up (measured 21.9 mm xyz)
     assert nominal["xyz"] < 5e-3
     assert heavy["z"] < 1e-3 and heavy["xyz"] < 0.05
 

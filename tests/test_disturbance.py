@@ -164,8 +164,8 @@ def test_the_combined_world_is_flown_as_close_as_the_nominal_one():
     nominal = fly_run("lqr", "nominal", 0)["rms_error_steady_m"]["xyz"]
     print(f"combined, seed 0: lqr {1e3 * without:.1f} mm, lqr+dob {1e3 * with_it:.1f} mm; "
           f"nominal lqr {1e3 * nominal:.1f} mm")
-    # THEN it meets issue 12's 0.10 m (measured 41.3 mm against 425 mm without), and
-    # flies the combined world within 25 % of the nominal one (measured 39.4 mm): what
+    # THEN it meets issue 12's 0.10 m (measured 40.8 mm against 426 mm without), and
+    # flies the combined world within 25 % of the nominal one (measured 37.0 mm): what
     # is left is the GPS's, not the wind's
     assert with_it < 0.10
     assert with_it < without / 5.0

@@ -55,6 +55,38 @@ def test_without_gps_the_estimate_turns_unhealthy_after_a_second():
     assert not est.estimate().healthy
 
 
+def test_propagate_leaves_the_covariance_and_fusion_to_settle_and_together_they_predict():
+    # GIVEN two filters initialised alike at rest, and a GPS fix and a baro sample more
+    # queued in each
+    a, b = Ekf(CFG, G), Ekf(CFG, G)
+    t = at_rest(a, 1.5)
+    assert at_rest(b, 1.5) == t and a.initialised
+    for est in (a, b):
+        est.update_gps(GpsFix(t - 0.004, LAT0, LON0, ALT0, (0.0, 0.0, 0.0), 0.01, 0.01, 3, 10))
+        est.update_baro(BaroSample(t - 0.004, ALT0, 955.0))
+    imu = [ImuSample(t + k / 250, (0.0, 0.0, G), (0.0, 0.0, 0.0)) for k in range(3)]
+    queued, P0 = len(b._queue), b.P.copy()
+    # WHEN one filter predicts and the other only propagates
+    a.predict(imu[0])
+    b.propagate(imu[0])
+    # THEN the propagated one has moved its nominal state on, its covariance and queue
+    # untouched (the control flies on it; a fusion's correction comes after the command)
+    assert b.estimate().time_s == a.estimate().time_s
+    assert np.array_equal(b.P, P0) and len(b._queue) == queued
+    assert len(a._queue) == queued - 1 and not np.array_equal(a.P, P0)
+    # AND once settled it is the predicted one, bit for bit
+    b.settle()
+    assert np.array_equal(a.P, b.P) and a.nominal() == b.nominal()
+    # AND a propagation not settled is settled by the next (a backlog of frames)
+    a.predict(imu[1])
+    a.predict(imu[2])
+    b.propagate(imu[1])
+    b.propagate(imu[2])
+    b.settle()
+    assert np.array_equal(a.P, b.P) and a.nominal() == b.nominal()
+    assert len(b._queue) == queued - 3
+
+
 def _filter_in_motion():
     est = Ekf(CFG, 9.81)
     est.origin = (LAT0, LON0, ALT0)

@@ -165,6 +165,13 @@ class ComplementaryEstimator:
         return wrap_pi(north_angle - field_angle + quat_to_euler(q)[2])
 
     # -- prediction ------------------------------------------------------------------
+    def settle(self) -> None:
+        """Nothing waits here: every measurement is taken as it comes."""
+
+    def propagate(self, imu: ImuSample) -> None:
+        """`predict` (the flight core's name for the part before the command)."""
+        self.predict(imu)
+
     def predict(self, imu: ImuSample) -> None:
         """Propagate with one IMU sample (held since the previous one)."""
         self._last_imu = imu

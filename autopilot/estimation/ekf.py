@@ -188,6 +188,8 @@ class Ekf:
         self._q_key = None
         self._decay_dt = self._decay_value = None
         self._queue: deque = deque(maxlen=QUEUE_LENGTH)   # (fuse, args) waiting for a cycle
+        self._unsettled: tuple | None = None   # the last sample's (R, f, w, dt, decay), its
+                                               # covariance not yet propagated (`settle`)
         self._last_force = (0.0, 0.0, gravity_m_s2)                    # body [m/s^2]
         self._last_rotation = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
         self._last_rate = (0.0, 0.0, 0.0)     # bias-corrected mean body rate [rad/s]
@@ -303,9 +305,16 @@ class Ekf:
 
     # -- prediction ------------------------------------------------------------------
     def predict(self, imu: ImuSample) -> None:
-        """Propagate with one IMU sample (from the previous sample's time to this one,
-        with the mean of the two: second-order accurate), then fuse at most one queued
-        measurement group, so that no single cycle pays for every sensor at once."""
+        """`propagate` with one IMU sample, then `settle`."""
+        self.propagate(imu)
+        self.settle()
+
+    def propagate(self, imu: ImuSample) -> None:
+        """Move the nominal state on with one IMU sample (from the previous sample's time
+        to this one, with the mean of the two: second-order accurate): all the control
+        needs. The covariance's propagation and a fusion wait for `settle` (the flight
+        core's, once the frame's command has gone out), or for the next sample."""
+        self.settle()
         prev, self._last_imu = self._last_imu, imu
         if not self.initialised:
             self._rates = self._filter_rates(imu.gyro_rad_s)
@@ -337,9 +346,19 @@ class Ekf:
         decay = self._decay(dt)
         b = self._bgps
         self._bgps = [b[0] * decay, b[1] * decay, b[2] * decay]  # Gauss-Markov mean
-        propagate_covariance(self.P, R, f, w, dt, decay, self._process_noise(dt, decay))
+        self._unsettled = (R, f, w, dt, decay)
         self._last_force, self._last_rotation, self._last_rate = f, R, w
         self._record()
+
+    def settle(self) -> None:
+        """The covariance propagated over the last sample, then at most one queued
+        measurement group fused, so that no single cycle pays for every sensor at once.
+        Its correction is in the state the next sample moves on."""
+        pending, self._unsettled = self._unsettled, None
+        if pending is None:
+            return
+        R, f, w, dt, decay = pending
+        propagate_covariance(self.P, R, f, w, dt, decay, self._process_noise(dt, decay))
         if self._queue:
             fuse, args = self._queue.popleft()
             fuse(*args)
