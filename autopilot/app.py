@@ -359,7 +359,8 @@ class Autopilot:
         t_sent = clock()
         # Telemetry first: it tells the state this answer flies, not what the commander
         # decides next (that is flown, and told, with the next answer)
-        for msg in self.publisher.publish(core.snapshot()):
+        for msg in self.publisher.publish(core.time_s, core.mission_progress(),
+                                          core.snapshot):
             self.gcs.send(msg)
         t_published = clock()
         core.supervise(frame, time.monotonic())

@@ -40,7 +40,8 @@ from autopilot.control.reset_blend import ResetBlend
 from autopilot.estimation.select import EstimatorConfig, make_estimator
 from autopilot.failsafe import Condition
 from autopilot.links.mavlink import mavlink
-from autopilot.messages import SensorFrame, Setpoint, Snapshot, StateEstimate
+from autopilot.messages import (MissionProgress, SensorFrame, Setpoint, Snapshot,
+                                StateEstimate)
 from autopilot.mission.executor import MissionExecutor
 from autopilot.modes import FlightMode
 from autopilot.navigator import Navigator
@@ -427,16 +428,21 @@ class FlightCore:
                 and self.commander.mode is FlightMode.AUTO_MISSION:
             self.commander.set_mode(FlightMode.AUTO_LOITER, t)
 
+    def mission_progress(self) -> MissionProgress:
+        """The mission's events of the last frame (cheap: every frame's telemetry asks)."""
+        mission = self.nav.mission
+        return MissionProgress(self._reached, None if mission is None else mission.current_seq,
+                               *self._mission_status())
+
     def snapshot(self) -> Snapshot:
         cmd, est, t = self.commander, self.estimator, self.time_s
-        mission = self.nav.mission
-        state, mode = self._mission_status()
+        progress = self.mission_progress()
         return Snapshot(
             t, self._estimate, self._reference, cmd.armed, cmd.armable, cmd.mode,
             cmd.landed_state, cmd.home_set, self.nav.home_m, est.origin,
             est.sensor_health(t) if self._estimate is not None else None, self._gps,
             self._battery, sum(self.command) / 4.0,
-            None if mission is None else mission.current_seq, self._reached, state, mode,
+            progress.seq, progress.reached, progress.state, progress.mode,
             self.saturated, self.saturated_cycles / self.armed_cycles if self.armed_cycles else 0.0,
             cmd.system_status, self._fence_status())
 

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "BatterySample", "StateEstimate",
-           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S", "SensorFrame", "Snapshot"]
+           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S", "SensorFrame", "MissionProgress",
+           "Snapshot"]
 
 Vec3 = tuple[float, float, float]
 
@@ -177,6 +178,18 @@ class Setpoint:
     time_s: float
     x_ref: np.ndarray
     u_ff: np.ndarray
+
+
+@dataclass(frozen=True)
+class MissionProgress:
+    """A frame's mission events, which telemetry tells on change: the items reached this
+    frame (each once), the current item (None: no mission flying), MISSION_CURRENT's
+    mission_state and mission_mode."""
+
+    reached: tuple
+    seq: int | None
+    state: int
+    mode: int
 
 
 @dataclass(frozen=True)

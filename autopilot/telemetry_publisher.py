@@ -10,10 +10,12 @@ process (cycle load and times, the mission server's count) it holds itself.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from autopilot import telemetry
 from autopilot.cycle_stats import CycleHistogram, CycleLoad
 from autopilot.links.mavlink import mavlink
-from autopilot.messages import Snapshot
+from autopilot.messages import MissionProgress, Snapshot
 
 __all__ = ["STREAMS", "REQUESTABLE", "TelemetryPublisher"]
 
@@ -96,19 +98,24 @@ class TelemetryPublisher:
             return []
         return msg if isinstance(msg, list) else [msg]
 
-    def publish(self, snap: Snapshot) -> list:
-        """The messages due now: the streams due on the simulated clock, each reached
-        mission item, and MISSION_CURRENT whenever its item or state changes."""
-        out = [self.missions.item_reached(seq) for seq in snap.mission_reached]
-        due = self.schedule.due(snap.time_s)
-        if snap.mission_seq is not None and snap.mission_seq != self._last_seq:
-            self._last_seq = snap.mission_seq
-            self.missions.set_current(snap.mission_seq)   # downloads see it too
+    def publish(self, time_s: float, progress: MissionProgress,
+                snapshot: Callable[[], Snapshot]) -> list:
+        """The messages due at `time_s` [s, simulated]: the streams due on the simulated
+        clock, each mission item reached, and MISSION_CURRENT whenever its item or state
+        changes. `snapshot()` is taken only when a stream is due (at 25 Hz and less, most
+        frames have none: it costs about 20 us)."""
+        out = [self.missions.item_reached(seq) for seq in progress.reached]
+        due = self.schedule.due(time_s)
+        if progress.seq is not None and progress.seq != self._last_seq:
+            self._last_seq = progress.seq
+            self.missions.set_current(progress.seq)   # downloads see it too
             due.append("MISSION_CURRENT")
-        status = (snap.mission_state, snap.mission_mode)
+        status = (progress.state, progress.mode)
         if status != self._last_mission_status:
             self._last_mission_status = status
             due.append("MISSION_CURRENT")
-        for name in dict.fromkeys(due):
-            out += self.build(name, snap)
+        if due:
+            snap = snapshot()
+            for name in dict.fromkeys(due):
+                out += self.build(name, snap)
         return out
