@@ -85,8 +85,8 @@ def test_the_controller_type_is_checked_and_overridable(tmp_path):
 def fly_heavier(kind: str, mass_scale: float) -> dict:
     """The circle (2 laps, perfect sensors) in-process, the flown vehicle `mass_scale`
     times as heavy as the one the autopilot believes in; the steady tracking RMS [m].
-    The law alone: without the disturbance observer's feedforward (controller.toml's
-    default; tests/test_disturbance.py flies it)."""
+    The law alone: without the disturbance observer's feedforward (on in
+    controller.toml since it became the default; tests/test_disturbance.py flies it)."""
     def heavier(vehicle, sensors, seed):
         return Simulation(replace(vehicle, mass_kg=vehicle.mass_kg * mass_scale), sensors, seed)
     log, _, _ = sensor_flight.fly_with_sensors(

@@ -42,11 +42,11 @@ from autopilot.links.mavlink import mavutil
 #   .venv/bin/python -m pytest tests/test_e2e_flight.py -k tight_tracking -rP -q
 # (it prints the measured table, and so does its failure message) and paste it here.
 ONE_LAP = {                                  # report.json key: measured [m]
-    "rms_error_m.xyz": 0.00304,          # 2.602 mm before issue 9's EKF retune (gyro
-    "max_error_m": 0.006057,             # noise 1.5x the sensor's: the estimate leans
-    "radial_rms_m.radial": 0.002334,     # on the lagged GPS a little more)
-    "radial_rms_m.height": 0.0001788,
-    "estimator_rms_error_m.xyz": 0.002838,
+    "rms_error_m.xyz": 0.00317,          # the default law, the paper's LQR with the
+    "max_error_m": 0.007119,             # disturbance observer (3.04 mm for the
+    "radial_rms_m.radial": 0.002297,     # paper's law alone, before the estimator's
+    "radial_rms_m.height": 0.0002112,    # fusion moved behind the answer)
+    "estimator_rms_error_m.xyz": 0.003036,
 }
 FIGURE_REL = 0.2
 # Peak rotor speed: hover is sqrt(m g / (4 cT)) = 620.3 rad/s (vehicle.toml), the
@@ -153,7 +153,7 @@ def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
     assert hover < r["peak_rotor_speed_rad_s"] < PEAK_ROTOR_MAX_RAD_S
     assert r["saturated_fraction"] == 0.0
     assert (r["controller"]["name"], r["estimator"], r["seed"], r["sensors"], r["laps"]) == (
-        "lqr", "ekf", 0, "perfect", 1)
+        "lqr+dob", "ekf", 0, "perfect", 1)
     # AND the flight was held for its setup (fly_circle's default): reproducible
     assert (r["deterministic"], r["hold_disarmed_after_s"]) == (True, 3.0)
 

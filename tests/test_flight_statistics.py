@@ -25,58 +25,58 @@ REL = 1e-3
 
 # python -m experiments.seed_sweep --sensors rtk --seeds 0-11
 PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
- 'tracking_xyz_m': [0.03698, 0.06395, 0.03483, 0.04956, 0.02276, 0.04701, 0.03661, 0.0304,
-                    0.04327, 0.02731, 0.05609, 0.03474],
- 'tracking_xyz': {'mean': 0.04029,
-                  'std': 0.01209,
-                  'upper95': 0.04656,
-                  'p95': 0.05963,
-                  'max': 0.06395,
+ 'tracking_xyz_m': [0.03936, 0.06549, 0.04041, 0.02895, 0.02274, 0.04436, 0.03882, 0.02701,
+                    0.03382, 0.03269, 0.05595, 0.03823],
+ 'tracking_xyz': {'mean': 0.03899,
+                  'std': 0.01205,
+                  'upper95': 0.04523,
+                  'p95': 0.06024,
+                  'max': 0.06549,
                   'below_5cm': 10},
- 'tracking_mean_m': {'x': 0.01916, 'y': 0.023, 'z': 0.02343, 'xyz': 0.04029},
- 'estimator_mean_m': {'x': 0.01862, 'y': 0.01709, 'z': 0.02218, 'xyz': 0.03526},
- 'estimator_upper95_m': {'x': 0.02301, 'y': 0.01995, 'z': 0.0283, 'xyz': 0.04091},
- 'estimator_rms_m': {'x': 0.02031, 'y': 0.01789, 'z': 0.02489, 'xyz': 0.03677},
- 'estimator_rms_upper95_m': {'x': 0.02415, 'y': 0.02054, 'z': 0.03122, 'xyz': 0.04259},
- 'estimator_max_m': {'x': 0.03208, 'y': 0.02661, 'z': 0.04914, 'xyz': 0.06145},
+ 'tracking_mean_m': {'x': 0.02077, 'y': 0.02077, 'z': 0.02346, 'xyz': 0.03899},
+ 'estimator_mean_m': {'x': 0.01863, 'y': 0.01706, 'z': 0.02218, 'xyz': 0.03524},
+ 'estimator_upper95_m': {'x': 0.02301, 'y': 0.01988, 'z': 0.0283, 'xyz': 0.04087},
+ 'estimator_rms_m': {'x': 0.02031, 'y': 0.01783, 'z': 0.0249, 'xyz': 0.03675},
+ 'estimator_rms_upper95_m': {'x': 0.02414, 'y': 0.02045, 'z': 0.03123, 'xyz': 0.04254},
+ 'estimator_max_m': {'x': 0.03207, 'y': 0.02643, 'z': 0.04916, 'xyz': 0.06134},
  'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
- 'saturated_mean': 0.006912}
+ 'saturated_mean': 0.009507}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
 PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
- 'tracking_xyz_m': [0.5842, 1.883, 0.3712, 0.3597, 0.4112, 0.9043],
- 'tracking_xyz': {'mean': 0.7522,
-                  'std': 0.5907,
-                  'upper95': 1.238,
-                  'p95': 1.638,
-                  'max': 1.883,
+ 'tracking_xyz_m': [0.5915, 1.885, 0.3922, 0.3382, 0.4103, 0.902],
+ 'tracking_xyz': {'mean': 0.7533,
+                  'std': 0.5917,
+                  'upper95': 1.24,
+                  'p95': 1.64,
+                  'max': 1.885,
                   'below_5cm': 0},
- 'tracking_mean_m': {'x': 0.4427, 'y': 0.3445, 'z': 0.4176, 'xyz': 0.7522},
- 'estimator_mean_m': {'x': 0.4086, 'y': 0.3168, 'z': 0.4329, 'xyz': 0.7228},
- 'estimator_upper95_m': {'x': 0.5844, 'y': 0.4741, 'z': 0.902, 'xyz': 1.193},
- 'estimator_rms_m': {'x': 0.4528, 'y': 0.3617, 'z': 0.677, 'xyz': 0.8912},
- 'estimator_rms_upper95_m': {'x': 0.5867, 'y': 0.5006, 'z': 1.139, 'xyz': 1.352},
- 'estimator_max_m': {'x': 0.6427, 'y': 0.6068, 'z': 1.594, 'xyz': 1.822},
+ 'tracking_mean_m': {'x': 0.446, 'y': 0.3474, 'z': 0.4172, 'xyz': 0.7533},
+ 'estimator_mean_m': {'x': 0.409, 'y': 0.318, 'z': 0.4327, 'xyz': 0.7235},
+ 'estimator_upper95_m': {'x': 0.5856, 'y': 0.4766, 'z': 0.9018, 'xyz': 1.194},
+ 'estimator_rms_m': {'x': 0.4535, 'y': 0.3634, 'z': 0.6769, 'xyz': 0.8922},
+ 'estimator_rms_upper95_m': {'x': 0.5879, 'y': 0.5035, 'z': 1.139, 'xyz': 1.354},
+ 'estimator_max_m': {'x': 0.6447, 'y': 0.6112, 'z': 1.593, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.02383}
+ 'saturated_mean': 0.02414}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution)
 PINNED_PERFECT = {'seeds': [0],
- 'tracking_xyz_m': [0.003467],
- 'tracking_xyz': {'mean': 0.003467,
+ 'tracking_xyz_m': [0.002915],
+ 'tracking_xyz': {'mean': 0.002915,
                   'std': None,
                   'upper95': None,
-                  'p95': 0.003467,
-                  'max': 0.003467,
+                  'p95': 0.002915,
+                  'max': 0.002915,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.001632, 'y': 0.003055, 'z': 0.0001417, 'xyz': 0.003467},
- 'estimator_mean_m': {'x': 0.001556, 'y': 0.002305, 'z': 0.0001978, 'xyz': 0.002788},
+ 'tracking_mean_m': {'x': 0.001425, 'y': 0.002532, 'z': 0.0002361, 'xyz': 0.002915},
+ 'estimator_mean_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.001556, 'y': 0.002305, 'z': 0.0001978, 'xyz': 0.002788},
+ 'estimator_rms_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.001556, 'y': 0.002305, 'z': 0.0001978, 'xyz': 0.002788},
+ 'estimator_max_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 
@@ -158,9 +158,9 @@ def test_rtk_mean_lap2_rms_is_below_the_papers_5cm_with_95_percent_confidence(fl
     # GIVEN the lap-2 xyz RMS of 12 rtk flights
     d = distribution([r["tracking_rms_m"]["xyz"] for r in flights["rtk"]])
     # THEN the README's claim: the one-sided 95 % upper bound on the mean is below 5 cm
-    # (measured 4.66 cm: 7 % headroom)
+    # (measured 4.52 cm: 10 % headroom)
     assert d["upper95"] < PAPER_CLAIM_M
-    # AND its caveat: not every flight is (10 of 12 under 5 cm, the worst 6.4 cm: pinned)
+    # AND its caveat: not every flight is (10 of 12 under 5 cm, the worst 6.5 cm: pinned)
     assert d["max"] > PAPER_CLAIM_M
 
 
@@ -200,7 +200,7 @@ def test_perfect_lap2_is_pinned_and_14_times_inside_the_papers_claim(flights):
     # GIVEN the perfect-sensor flight (EKF in the loop, no noise)
     (flight,) = flights["perfect"]
     _assert_pinned(pinned([flight]), PINNED_PERFECT)
-    # THEN the README's "more than 14x" margin on the paper's 0.05 m (3.47 mm: 14.4x)
+    # THEN the README's "more than 14x" margin on the paper's 0.05 m (2.92 mm: 17.1x)
     assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 14.0
     # AND no control cycle saturates
     assert flight["saturated_fraction"] == 0.0
