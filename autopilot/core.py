@@ -70,8 +70,8 @@ class FlightCore:
     """One vehicle's flight software without its links.
 
     Per frame: ``estimate(frame)`` for every new frame, ``control(frame)`` on the
-    newest, and once its command has gone out ``supervise(frame, wall_s)`` (``step``
-    does all three); ``snapshot()`` says what happened.
+    newest, and once its command has gone out ``supervise(frame, wall_s)``;
+    ``snapshot()`` says what happened.
     """
 
     def __init__(self, vehicle: VehicleParams, controller: ControllerConfig,
@@ -147,14 +147,6 @@ class FlightCore:
         return self._frame_time_s
 
     # -- per frame ---------------------------------------------------------------------
-    def step(self, frame: SensorFrame, wall_s: float) -> tuple[float, ...]:
-        """Estimate on `frame`, control on it, supervise it; the rotor command [0..1 of
-        max]."""
-        self.estimate(frame)
-        command = self.control(frame)
-        self.supervise(frame, wall_s)
-        return command
-
     def estimate(self, frame: SensorFrame) -> None:
         """Feed the frame's samples to the estimator, in their order (every frame). Its
         covariance and fusion wait for `supervise` (or the next frame's `estimate`)."""

@@ -22,7 +22,7 @@ import pytest
 
 import hilwire
 
-from autopilot import parameters
+from autopilot import app, parameters
 from autopilot.app import FRAME_BUDGET_US, Autopilot, AutopilotConfig
 from autopilot.config import CONFIG_DIR
 from autopilot.control.config import load_controller
@@ -212,6 +212,9 @@ def test_a_decision_of_the_commanders_turn_is_heard_with_the_answer_that_flies_i
         rig, monkeypatch):
     ap, frames, sent = rig
     core = ap.core
+    # (the simulator counts as talking for an hour after an answer: no wall-clock race
+    # on a loaded machine; its silence is made below by moving the last answer back)
+    monkeypatch.setattr(app, "FLOWN_STATE_S", 3600.0)
     for frame in frames(250):
         ap._on_frames([frame])
     assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -242,7 +245,7 @@ def test_a_decision_of_the_commanders_turn_is_heard_with_the_answer_that_flies_i
     assert core.commander.handle_command(M.MAV_CMD_COMPONENT_ARM_DISARM,
                                          [1] + [math.nan] * 6, core.time_s) == M.MAV_RESULT_ACCEPTED
     assert ap._heartbeat_state()[0] is False
-    ap._flown_wall_s -= 1.0
+    ap._flown_wall_s -= 7200.0
     assert ap._heartbeat_state()[0] is True
 
 
