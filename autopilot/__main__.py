@@ -1,6 +1,6 @@
 # __main__.py - `python -m autopilot`: the autopilot process
 """Command line: python -m autopilot [--config DIR] [--sim URL] [--gcs URL ...] [--estimator NAME]
-[--controller lqr|lqi|pid] [--[no-]disturbance-ff] [--instance N] [--params FILE]
+[--estimator-tuning NAME] [--controller lqr|lqi|pid] [--[no-]disturbance-ff] [--instance N] [--params FILE]
 [--stage-times FILE] [--signing-key FILE]
 [--log DIR [--log-file-mb MB] [--log-max-mb MB]] [--sim-bind HOST] [--allow-remote]
 
@@ -100,6 +100,11 @@ def main(argv=None) -> int:
     parser.add_argument("--estimator", default=None, metavar="NAME",
                         help="estimator to fly on, ekf or complementary (default: "
                              "estimator.toml's type)")
+    parser.add_argument("--estimator-tuning", default=None, metavar="NAME",
+                        help="fly the estimator with estimator.toml's [tuning.NAME] noise "
+                             "figures, the sensors' own (default: the file's [ekf], the "
+                             "simulator's default IMU); fly_circle --spawn --sensors NAME "
+                             "passes it when the file has one")
     parser.add_argument("--controller", default=None, choices=("lqr", "lqi", "pid"),
                         help="the law: lqr, the paper's (redesigned for a late loop); "
                              "lqi, with integrators of the position error; pid, the "
@@ -208,7 +213,8 @@ def main(argv=None) -> int:
             controller=parameters.controller_config(_with_disturbance_ff(
                 load_controller(args.config / "controller.toml", args.controller),
                 args.disturbance_ff), values),
-            estimator=load_estimator_config(args.config / "estimator.toml", args.estimator),
+            estimator=load_estimator_config(args.config / "estimator.toml", args.estimator,
+                                            args.estimator_tuning),
             sim_url=args.sim or f"udp:127.0.0.1:{4560 + args.instance}",
             gcs_urls=args.gcs or default_gcs_urls(args.instance),
             system_id=args.instance + 1,

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import t as student_t
 
-from autopilot.estimation.select import EstimatorConfig, load_estimator_config
+from autopilot.estimation.select import EstimatorConfig, estimator_for_sensors
 from experiments.sensor_flight import fly_with_sensors, summary
 from sitl.sensors import load_sensor_config
 
@@ -43,9 +43,9 @@ def fly_one(profile: str, seed: int, laps: int = 2, estimator: EstimatorConfig |
             duration_s: float | None = None) -> dict:
     """One in-process flight's figures: tracking RMS (lap 2 on) and estimator RMS (armed)
     per axis [m], saturated fraction of the armed control cycles. duration_s: stop there
-    (a flight cut before lap 2 has NaN tracking figures)."""
-    log, _, _ = fly_with_sensors(profile, seed, laps, estimator or load_estimator_config(),
-                                 duration_s=duration_s)
+    (a flight cut before lap 2 has NaN tracking figures). estimator: default the one
+    `profile` is tuned for."""
+    log, _, _ = fly_with_sensors(profile, seed, laps, estimator, duration_s=duration_s)
     return {"profile": profile, "seed": int(seed), "laps": int(laps), **summary(log)}
 
 
@@ -57,7 +57,7 @@ def sweep(profile: str, seeds, workers: int | None = None, laps: int = 2,
           gyro_cutoff_hz: float | None = None, duration_s: float | None = None) -> list[dict]:
     """fly_one for each seed, in seed order; workers=1 flies them in this process.
     gyro_cutoff_hz overrides estimator.toml's gyro_cutoff_hz."""
-    config = load_estimator_config()
+    config = estimator_for_sensors(profile)
     if gyro_cutoff_hz is not None:
         config = replace(config, gyro_cutoff_hz=float(gyro_cutoff_hz))
     return sweep_jobs([(profile, s) for s in seeds], workers, laps, config, duration_s)
@@ -68,10 +68,11 @@ def sweep_jobs(jobs, workers: int | None = None, laps: int = 2,
                duration_s: float | None = None) -> list[dict]:
     """fly_one for each (profile, seed) job, in order, over `workers` processes.
 
-    The estimator config is read once, here, so every flight flies the same one even if
-    config/estimator.toml is edited during the sweep."""
-    estimator = estimator or load_estimator_config()
-    args = [(p, int(s), laps, estimator, duration_s) for p, s in jobs]
+    The estimator configs (`estimator`, or each profile's own) are read once, here, so
+    every flight flies the same one even if config/estimator.toml is edited during the
+    sweep."""
+    configs = {p: estimator or estimator_for_sensors(p) for p, _ in jobs}
+    args = [(p, int(s), laps, configs[p], duration_s) for p, s in jobs]
     workers = min(workers or os.cpu_count() or 1, len(args)) or 1
     if workers == 1:
         return [_fly_args(a) for a in args]

@@ -30,7 +30,7 @@ from autopilot import parameters
 from autopilot.config import CONFIG_DIR
 from autopilot.control.config import ControllerConfig, load_controller
 from autopilot.core import FlightCore
-from autopilot.estimation.select import EstimatorConfig, load_estimator_config
+from autopilot.estimation.select import EstimatorConfig, estimator_for_sensors
 from autopilot.links.mavlink import mavlink
 from autopilot.links.sim_link import SimDecoder
 from autopilot.messages import StateEstimate
@@ -88,6 +88,8 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
                      make_simulation: Callable | None = None):
     """Fly and return (SensorFlight, estimator, simulation).
 
+    estimator: default the one `profile` is tuned for (config/estimator.toml's
+    [tuning.PROFILE] when there is one, as ``fly_circle --spawn`` tells the autopilot).
     control_on_truth: the commander, the navigator and the LQR fly on the true state (so
     the estimate's error does not move the vehicle: the setting for Monte Carlo tests of
     the estimator alone); default the estimate. duration_s: stop here instead of once landed and disarmed.
@@ -100,7 +102,8 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
     """
     vehicle = load_vehicle()
     core = FlightCore(vehicle, controller or load_controller(),
-                      estimator or load_estimator_config(), parameters.defaults(CONFIG_DIR))
+                      estimator or estimator_for_sensors(profile),
+                      parameters.defaults(CONFIG_DIR))
     sensors = load_sensor_config(profile)
     sensors = replace(sensors, home=instance_home(sensors.home, instance))
     sim = (make_simulation or Simulation)(vehicle, sensors, seed)
@@ -203,7 +206,7 @@ def main(argv=None) -> int:
                         help="the LQR flies on the true state (estimator open loop)")
     args = parser.parse_args(argv)
     log, est, _ = fly_with_sensors(args.sensors, args.seed, args.laps,
-                                   load_estimator_config(override_type=args.estimator),
+                                   estimator_for_sensors(args.sensors, override_type=args.estimator),
                                    control_on_truth=args.truth_control)
     for k, v in summary(log).items():
         print(f"{k:20s} {v}")

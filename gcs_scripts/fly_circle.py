@@ -453,7 +453,9 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     """The simulator's and the autopilot's command lines for --spawn.
 
     The autopilot keeps its parameters in the output folder: a spawned flight starts
-    from the config files alone (reproducible), whatever an earlier session set.
+    from the config files alone (reproducible), whatever an earlier session set. It is
+    told what its sensors are (`--estimator-tuning`) when its estimator.toml has a
+    [tuning.NAME] of the simulator's profile and --autopilot-args names none.
     """
     common = ["--config", str(args.config)] if args.config is not None else []
     if args.instance:
@@ -466,7 +468,27 @@ def child_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
             ("autopilot", [sys.executable, "-m", "autopilot", *common,
                            "--params", str(args.out / "params.txt"),
                            "--stage-times", str(args.out / STAGE_TIMES["autopilot"]),
-                           "--log", str(args.out / ONBOARD_LOG), *args.autopilot_args])]
+                           "--log", str(args.out / ONBOARD_LOG), *spawned_autopilot_args(args)])]
+
+
+def spawned_autopilot_args(args: argparse.Namespace) -> list[str]:
+    """--autopilot-args, after `--estimator-tuning SENSORS` when the autopilot's
+    estimator.toml has a [tuning.SENSORS] and those args name no tuning."""
+    if (any(a.split("=", 1)[0] == "--estimator-tuning" for a in args.autopilot_args)
+            or args.sensors not in estimator_tunings(args.config or CONFIG_DIR)):
+        return list(args.autopilot_args)
+    return ["--estimator-tuning", args.sensors, *args.autopilot_args]
+
+
+def estimator_tunings(config_dir: Path) -> set[str]:
+    """The [tuning.NAME] names of `config_dir`'s estimator.toml (none if it is unreadable:
+    the autopilot then says why itself)."""
+    try:
+        with open(config_dir / "estimator.toml", "rb") as f:
+            tunings = tomllib.load(f).get("tuning", {})
+    except (OSError, tomllib.TOMLDecodeError):
+        return set()
+    return set(tunings) if isinstance(tunings, dict) else set()
 
 
 def ports_in_use(instance: int) -> list[int]:
@@ -659,7 +681,8 @@ def main(argv: Sequence[str] | None = None,
     analysis = rpt.analyse(truth, telemetry, circle)
     configs, config_notes = read_configs(args.config or CONFIG_DIR)
     configs["sim_args"] = list(args.sim_args)          # what the children were given on top
-    configs["autopilot_args"] = list(args.autopilot_args)
+    configs["autopilot_args"] = (spawned_autopilot_args(args) if args.spawn
+                                 else list(args.autopilot_args))
     if not args.spawn:
         notes.append("--connect: seed and sensors are the running simulator's, not known here")
     report = rpt.build_report(

@@ -42,11 +42,11 @@ from autopilot.links.mavlink import mavutil
 #   .venv/bin/python -m pytest tests/test_e2e_flight.py -k tight_tracking -rP -q
 # (it prints the measured table, and so does its failure message) and paste it here.
 ONE_LAP = {                                  # report.json key: measured [m]
-    "rms_error_m.xyz": 0.00317,          # the default law, the paper's LQR with the
-    "max_error_m": 0.007119,             # disturbance observer (3.04 mm for the
-    "radial_rms_m.radial": 0.002297,     # paper's law alone, before the estimator's
-    "radial_rms_m.height": 0.0002112,    # fusion moved behind the answer)
-    "estimator_rms_error_m.xyz": 0.003036,
+    "rms_error_m.xyz": 0.001459,         # the default law, the paper's LQR with the
+    "max_error_m": 0.003172,             # disturbance observer, the EKF told its sensors
+    "radial_rms_m.radial": 0.001147,     # ([tuning.perfect]: 3.17 mm, 7.12 mm max with
+    "radial_rms_m.height": 0.0001264,    # the ADIS16448's figures)
+    "estimator_rms_error_m.xyz": 0.00275,
 }
 FIGURE_REL = 0.2
 # Peak rotor speed: hover is sqrt(m g / (4 cT)) = 620.3 rad/s (vehicle.toml), the
@@ -432,3 +432,22 @@ def test_with_gps_noise_the_vehicle_disarms_2_s_after_it_detects_its_landing(gat
     assert all(r[col["armed"]] == 0 for r in rows[first:])
     assert rows[first][col["up_m"]] == pytest.approx(0.0, abs=0.005)
     assert rows[first][col["v_up_m_s"]] == pytest.approx(0.0, abs=0.01)
+
+
+@pytest.mark.parametrize("argv, tuning", [
+    (["--sensors", "perfect"], ["--estimator-tuning", "perfect"]),
+    (["--sensors", "rtk"], []),   # estimator.toml has no [tuning.rtk]: its [ekf] is rtk's
+    # the user's own choice is kept, whichever form it takes, and not doubled
+    (["--sensors", "perfect", "--autopilot-args", "--estimator-tuning perfect"],
+     ["--estimator-tuning", "perfect"]),
+    (["--sensors", "perfect", "--autopilot-args=--estimator-tuning=perfect"],
+     ["--estimator-tuning=perfect"]),
+])
+def test_a_spawned_autopilot_is_told_the_sensors_its_estimator_has(tmp_path, argv, tuning):
+    # GIVEN fly_circle's command lines for a simulator with these sensors
+    args = fly_circle.parse_args(["--out", str(tmp_path), *argv])
+    (_, sitl), (_, autopilot) = fly_circle.child_commands(args)
+    # THEN the autopilot gets estimator.toml's [tuning.SENSORS] when there is one, once
+    assert [a for a in autopilot if a.split("=")[0] == "--estimator-tuning" or
+            a in ("perfect", "rtk")] == tuning
+    assert sitl[sitl.index("--sensors") + 1] == args.sensors

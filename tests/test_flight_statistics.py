@@ -62,21 +62,22 @@ PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
  'saturated_mean': 0.02414}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
-# (no noise: the seed changes nothing, one flight is the whole distribution)
+# (no noise: the seed changes nothing, one flight is the whole distribution; the EKF
+# flies estimator.toml's [tuning.perfect], as fly_circle --spawn --sensors perfect does)
 PINNED_PERFECT = {'seeds': [0],
- 'tracking_xyz_m': [0.002915],
- 'tracking_xyz': {'mean': 0.002915,
+ 'tracking_xyz_m': [0.0007354],
+ 'tracking_xyz': {'mean': 0.0007354,
                   'std': None,
                   'upper95': None,
-                  'p95': 0.002915,
-                  'max': 0.002915,
+                  'p95': 0.0007354,
+                  'max': 0.0007354,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.001425, 'y': 0.002532, 'z': 0.0002361, 'xyz': 0.002915},
- 'estimator_mean_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
+ 'tracking_mean_m': {'x': 0.0004004, 'y': 0.0006152, 'z': 4.478e-05, 'xyz': 0.0007354},
+ 'estimator_mean_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
+ 'estimator_rms_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.001423, 'y': 0.002506, 'z': 0.0002213, 'xyz': 0.00289},
+ 'estimator_max_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 
@@ -196,11 +197,15 @@ def test_gps_estimator_error_is_below_the_receivers_stated_accuracy_on_average(f
 
 # ---------------------------------------------------------------- perfect
 
-def test_perfect_lap2_is_pinned_and_14_times_inside_the_papers_claim(flights):
-    # GIVEN the perfect-sensor flight (EKF in the loop, no noise)
+def test_perfect_lap2_is_pinned_and_inside_a_millimetre(flights):
+    # GIVEN the perfect-sensor flight (EKF in the loop, told its sensors: [tuning.perfect])
     (flight,) = flights["perfect"]
     _assert_pinned(pinned([flight]), PINNED_PERFECT)
-    # THEN the README's "more than 14x" margin on the paper's 0.05 m (2.92 mm: 17.1x)
-    assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 14.0
+    # THEN issue 12's target, 1 mm steady RMS, is met (0.735 mm; armed after 2.5-8 s on
+    # the ground instead of 5 s, 8 flights, the same flight gives 0.72-0.95 mm: what is
+    # left is HIL_GPS's 1e-7 deg steps averaged, and where they fall moves with the timing)
+    assert flight["tracking_rms_m"]["xyz"] < 1e-3
+    # AND the README's "more than 50x" margin on the paper's 0.05 m (68x)
+    assert PAPER_CLAIM_M / flight["tracking_rms_m"]["xyz"] > 50.0
     # AND no control cycle saturates
     assert flight["saturated_fraction"] == 0.0

@@ -20,8 +20,8 @@ CIRCLE = fly_fleet.fly_circle.DEFAULT_MISSION
 # is test_e2e_flight.py's one lap to the byte. Checked +-FIGURE_REL (two-sided); the
 # failure message prints the measured figures. Re-measure with
 #   .venv/bin/python -m pytest tests/test_gcs_fleet.py -k side_by_side -x -q
-FLEET_RMS_M = [(0.00304, 0.002334), (0.002976, 0.002059)]   # (2.602, 2.268), (3.242,
-# 2.555) mm before issue 9's EKF retune
+FLEET_RMS_M = [(0.001459, 0.001147), (0.002397, 0.002114)]   # (3.04, 2.33), (2.98, 2.06)
+# mm before the EKF was told its sensors ([tuning.perfect])
 FIGURE_REL = 0.2
 
 

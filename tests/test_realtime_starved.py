@@ -82,9 +82,10 @@ def test_a_starved_autopilot_flies_the_circle_in_real_time(tmp_path, speed):
     # AND at --speed 2 the starvation was real and is counted: frames arrived while the
     # autopilot was off its core and were estimated, not flown one by one (measured on
     # the flight core: 72 of ~15 000 frames skipped, 3.64 mm against 3.04 mm unstarved;
-    # before it, 1731 skipped, 33 cycles late, 4.3 mm). At --speed 1 the same share of
-    # the core leaves twice the time per frame: 4 skipped (3.10 mm), too few to assert
-    # that a faster machine would skip any.
+    # before it, 1731 skipped, 33 cycles late, 4.3 mm; with the EKF told its sensors,
+    # 470 skipped, 1.08 mm against 1.46 mm). At --speed 1 the same share of the core
+    # leaves twice the time per frame: 1-4 skipped (1.52 mm; 3.10 mm with the ADIS16448's
+    # figures), too few to assert that a faster machine would skip any.
     counters = _counters(log)
     if speed >= 2.0:
         assert counters["skipped"] > 0, counters

@@ -51,11 +51,12 @@ PIECE_BYTES = 64
 #: machine under load 4 (6.6 mm): twice the CPU a wall second, and the cable's process.
 SPEED = 1.0
 #: The same flight over UDP (fly_circle --spawn --laps 1 --sensors perfect --seed 0
-#: --no-hold, the simulator --speed 1), measured 3 times here while other test runs
-#: shared the machine (load 2-4): RMS xyz 2.77, 3.13, 3.37 mm, radial RMS 2.32, 2.35,
-#: 2.40 mm. Over this cable: 3.47, 3.53 mm, radial 2.47, 2.50 mm (the line's ~2 ms round
-#: trip, half a frame later on average). Lockstep: 3.04 mm (test_e2e_flight ONE_LAP).
-UDP_REALTIME = {"rms_error_m.xyz": 3.13e-3, "radial_rms_m.radial": 2.35e-3}
+#: --no-hold, the simulator --speed 1; the EKF told its sensors, [tuning.perfect]),
+#: measured twice here while a test run shared the machine: RMS xyz 1.52, 1.62 mm,
+#: radial RMS 1.26, 1.39 mm; over this cable 1.49 mm, radial 1.25 mm. Lockstep: 1.46 mm
+#: (test_e2e_flight ONE_LAP). (With the ADIS16448's figures: UDP 2.77-3.37 mm, the cable
+#: 3.47-3.53 mm, the line's ~2 ms round trip half a frame later on average.)
+UDP_REALTIME = {"rms_error_m.xyz": 1.57e-3, "radial_rms_m.radial": 1.33e-3}
 #: A serial flight may be this much worse than UDP's figure: measured 1.13x (xyz) and
 #: 1.06x (radial); at --speed 2 the worst of 8 ordinary flights was 1.32x its median, a
 #: lost loop (a stall, frames skipped by the thousand) 1.8x to 5x
