@@ -15,12 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 from bench.output import publish
+from experiments.stack_sweep import fly_spawned
 from gcs_scripts.fly_circle import STAGE_TIMES
 
 REPEATS = 3
@@ -28,13 +28,9 @@ REPEATS = 3
 
 def fly_once(instance: int, out: Path) -> tuple[dict, dict]:
     """One flight: its report, and {process: its --stage-times summary}."""
-    cmd = [sys.executable, "-m", "gcs_scripts.fly_circle", "--spawn", "--laps", "1",
-           "--sensors", "perfect", "--instance", str(instance), "--out", str(out)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    if done.returncode != 0:
-        raise RuntimeError(f"flight failed ({done.returncode}): {done.stderr.strip()[-500:]}")
+    report = fly_spawned(out, "perfect", 0, 1, instance)
     stages = {name: json.loads((out / file).read_text()) for name, file in STAGE_TIMES.items()}
-    return json.loads((out / "report.json").read_text()), stages
+    return report, stages
 
 
 def stage_medians(runs: list[dict]) -> dict:
