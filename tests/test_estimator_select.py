@@ -55,6 +55,12 @@ def test_the_experiments_fly_the_tuning_named_as_the_sensor_profile_and_else_the
                       ComplementaryConfig)
 
 
+def test_a_tuning_may_name_the_estimator_it_flies(tmp_path):
+    path = _file_with(tmp_path, '[tuning.simple]\ntype = "complementary"\n')
+    assert isinstance(load_estimator_config(path, tuning="simple"), ComplementaryConfig)
+    assert isinstance(load_estimator_config(path), EkfConfig)
+
+
 def _file_with(tmp_path, text: str):
     path = tmp_path / "estimator.toml"
     path.write_text((CONFIG_DIR / "estimator.toml").read_text() + text)
@@ -73,6 +79,8 @@ def test_an_unknown_tuning_is_refused_naming_the_ones_there_are(tmp_path):
     ("[tuning.odd]\nekf = 3\n", r"'tuning.odd.ekf' must be a table"),
     # the tuned value is checked against the key's limits as the file's own is
     ("[tuning.odd.ekf]\ngps_delay_s = 0.9\n", r"'ekf.gps_delay_s' = 0.9 is outside"),
+    ('[tuning.odd]\ntype = "kalman"\n', r"'type' must be one of"),
+    ("[tuning.odd.tuning.deeper.ekf]\ngps_delay_s = 0.2\n", r"cannot hold tunings"),
 ])
 def test_a_bad_tuning_is_refused_naming_its_key(tmp_path, text, message):
     path = _file_with(tmp_path, text)

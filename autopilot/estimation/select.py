@@ -27,15 +27,17 @@ def load_estimator_config(path: Path | str | None = None,
     EKF2_*_NOISE); ConfigError when the file has none of that name."""
     path = Path(path) if path is not None else CONFIG_DIR / "estimator.toml"
     table = read_toml(path)
-    kind = override_type or table.get("type")
-    if kind not in ESTIMATORS:
-        raise ConfigError(f"{path}: 'type' must be one of {sorted(ESTIMATORS)}, got {kind!r}")
-    if tuning is not None:
+    if tuning is not None:   # first: a tuning may name the estimator type too
         names = _tunings(table, path)
         if tuning not in names:
             raise ConfigError(f"{path}: no [tuning.{tuning}] table (the file has "
                               f"{', '.join(sorted(names)) or 'none'})")
+        if "tuning" in names[tuning]:
+            raise ConfigError(f"{path}: [tuning.{tuning}] cannot hold tunings of its own")
         table = _replaced(table, names[tuning], path, f"tuning.{tuning}")
+    kind = override_type or table.get("type")
+    if kind not in ESTIMATORS:
+        raise ConfigError(f"{path}: 'type' must be one of {sorted(ESTIMATORS)}, got {kind!r}")
     return load_dataclass(ESTIMATORS[kind].config_type, table, path)
 
 
