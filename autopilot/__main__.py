@@ -252,7 +252,9 @@ def main(argv=None) -> int:
         print(f"autopilot: warning: the EKF's kernels run on {ekf_native.BUILD}",
               file=sys.stderr)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
-          f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, signing "
+          f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, "
+          + (f"estimator tuning {args.estimator_tuning}, " if args.estimator_tuning else "")
+          + "signing "
           + (f"on (key file {key_path})" if signing_key else "off") + ", log "
           + (autopilot.log.describe() if autopilot.log else "off"), file=sys.stderr)
     try:

@@ -117,6 +117,11 @@ def test_one_lap_completes_and_writes_every_output(one_lap):
     # AND the children exited cleanly (SIGINT from Children.stop: status 0, exit lines)
     assert "exit (SIGINT)" in (out / "sitl.log").read_text()
     assert "frames repeated" in (out / "autopilot.log").read_text()
+    # AND the autopilot says at its start which noise figures its estimator flies (the
+    # ones fly_circle told it for the perfect sensors)
+    start = next(line for line in (out / "autopilot.log").read_text().splitlines()
+                 if line.startswith("autopilot: system"))
+    assert "estimator tuning perfect, signing off" in start, start
 
 
 def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
