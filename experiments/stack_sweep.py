@@ -36,13 +36,12 @@ FIGURES = {
 FLIGHT_TIMEOUT_S = 600.0
 
 
-def fly_spawned(out: Path, sensors: str, seed: int, laps: int, instance: int = 0,
-                extra: tuple[str, ...] = ()) -> dict:
+def fly_spawned(out: Path, sensors: str, seed: int, laps: int, instance: int = 0) -> dict:
     """One `fly_circle --spawn` flight into `out`; its report.json. RuntimeError if the
     flight fails (its last stderr lines)."""
     cmd = [sys.executable, "-m", "gcs_scripts.fly_circle", "--spawn", "--laps", str(laps),
            "--sensors", sensors, "--seed", str(seed), "--instance", str(instance),
-           "--out", str(out), *extra]
+           "--out", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=FLIGHT_TIMEOUT_S)
     if done.returncode != 0:
         raise RuntimeError(f"flight failed ({done.returncode}): {done.stderr.strip()[-500:]}")

@@ -608,6 +608,8 @@ def main(argv: Sequence[str] | None = None,
     check), `listen` the address listened on with --spawn.
     """
     args = parse_args(argv)
+    if args.spawn:   # decided once: the report records what the autopilot was given
+        args.autopilot_args = spawned_autopilot_args(args)
     if args.spawn and commands is None:
         busy = ports_in_use(args.instance)
         if busy:
@@ -681,8 +683,7 @@ def main(argv: Sequence[str] | None = None,
     analysis = rpt.analyse(truth, telemetry, circle)
     configs, config_notes = read_configs(args.config or CONFIG_DIR)
     configs["sim_args"] = list(args.sim_args)          # what the children were given on top
-    configs["autopilot_args"] = (spawned_autopilot_args(args) if args.spawn
-                                 else list(args.autopilot_args))
+    configs["autopilot_args"] = list(args.autopilot_args)
     if not args.spawn:
         notes.append("--connect: seed and sensors are the running simulator's, not known here")
     report = rpt.build_report(

@@ -122,6 +122,9 @@ def test_one_lap_completes_and_writes_every_output(one_lap):
     start = next(line for line in (out / "autopilot.log").read_text().splitlines()
                  if line.startswith("autopilot: system"))
     assert "estimator tuning perfect, signing off" in start, start
+    # AND the report records the arguments the autopilot was given, that one among them
+    report = json.loads((out / "report.json").read_text())
+    assert report["config"]["autopilot_args"] == ["--estimator-tuning", "perfect"]
 
 
 def test_one_lap_report_has_design_keys_and_tight_tracking(one_lap):
