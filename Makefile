@@ -24,11 +24,12 @@ $(RUN_STAMP): pyproject.toml
 	$(PY) -c "import sitl.dynamics"
 	touch $(RUN_STAMP)
 
-# The EKF's kernels compiled ahead of time into an extension module (the autopilot then
-# loads neither numba nor LLVM: ~115 MB); again whenever their source changes. Without a
-# C compiler it says so, and the autopilot runs them on numba's JIT.
-$(KERNELS_STAMP): $(RUN_STAMP) autopilot/estimation/ekf_kernels.py autopilot/estimation/build_kernels.py
-	$(PY) -m autopilot.estimation.build_kernels
+# The EKF's and the control frame's kernels compiled ahead of time into extension modules
+# (the autopilot then loads neither numba nor LLVM: ~115 MB); again whenever their source
+# changes. Without a C compiler it says so, and the autopilot runs them on numba's JIT.
+KERNEL_SOURCES := autopilot/estimation/ekf_kernels.py autopilot/control/control_kernels.py
+$(KERNELS_STAMP): $(RUN_STAMP) $(KERNEL_SOURCES) autopilot/build_kernels.py autopilot/native.py
+	$(PY) -m autopilot.build_kernels
 	touch $(KERNELS_STAMP)
 
 $(TEST_STAMP): $(KERNELS_STAMP) pyproject.toml Makefile
@@ -52,4 +53,4 @@ reproduce: $(KERNELS_STAMP)
 	$(PY) -m experiments.reproduce_paper --out $(PAPER_OUT)
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache autopilot/estimation/_ekf_kernels_aot*.so
+	rm -rf $(VENV) runs .pytest_cache autopilot/*/_*_kernels_aot*.so

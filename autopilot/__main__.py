@@ -180,6 +180,8 @@ def main(argv=None) -> int:
     from autopilot.config import ConfigError
     from autopilot.control.config import load_controller
     from autopilot.control.lqr import UnstableLoopError
+    from autopilot import native
+    from autopilot.control import control_native
     from autopilot.estimation import ekf_native
     from autopilot.estimation.ekf import EkfConfig
     from autopilot.estimation.select import ESTIMATORS, load_estimator_config
@@ -247,10 +249,14 @@ def main(argv=None) -> int:
     for url in cfg.gcs_urls:
         if url.startswith("serial:") and (warning := serial_telemetry_warning(url)):
             print(f"autopilot: warning: {warning}", file=sys.stderr)
-    if isinstance(cfg.estimator, EkfConfig) and ekf_native.BUILD != ekf_native.AHEAD_OF_TIME:
-        # said because it costs the companion ~115 MB and 0.6 s of the start (docs/companion.md)
-        print(f"autopilot: warning: the EKF's kernels run on {ekf_native.BUILD}",
-              file=sys.stderr)
+    builds = {"control frame's": control_native.BUILD}
+    if isinstance(cfg.estimator, EkfConfig):
+        builds["EKF's"] = ekf_native.BUILD
+    for whose, build in builds.items():
+        if build != native.AHEAD_OF_TIME:
+            # said because it costs the companion ~115 MB and 0.6 s of the start
+            # (docs/companion.md)
+            print(f"autopilot: warning: the {whose} kernels run on {build}", file=sys.stderr)
     print(f"autopilot: system {cfg.system_id}, simulator {cfg.sim_url}, "
           f"ground stations {', '.join(cfg.gcs_urls)}, parameters {params_path}, "
           + (f"estimator tuning {args.estimator_tuning}, " if args.estimator_tuning else "")

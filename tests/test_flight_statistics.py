@@ -38,9 +38,9 @@ PINNED_RTK = {'seeds': [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
  'estimator_upper95_m': {'x': 0.02301, 'y': 0.01988, 'z': 0.0283, 'xyz': 0.04087},
  'estimator_rms_m': {'x': 0.02031, 'y': 0.01783, 'z': 0.0249, 'xyz': 0.03675},
  'estimator_rms_upper95_m': {'x': 0.02414, 'y': 0.02045, 'z': 0.03123, 'xyz': 0.04254},
- 'estimator_max_m': {'x': 0.03207, 'y': 0.02643, 'z': 0.04916, 'xyz': 0.06134},
+ 'estimator_max_m': {'x': 0.03207, 'y': 0.02642, 'z': 0.04916, 'xyz': 0.06134},
  'seeds_over_stated_accuracy': {'x': 6, 'y': 2, 'z': 3},
- 'saturated_mean': 0.009507}
+ 'saturated_mean': 0.009521}
 
 # python -m experiments.seed_sweep --sensors gps --seeds 0-5
 # (6 seeds, not 12, to keep the suite's time down: each flight costs ~14 s of a core)
@@ -53,13 +53,13 @@ PINNED_GPS = {'seeds': [0, 1, 2, 3, 4, 5],
                   'max': 1.885,
                   'below_5cm': 0},
  'tracking_mean_m': {'x': 0.446, 'y': 0.3474, 'z': 0.4172, 'xyz': 0.7533},
- 'estimator_mean_m': {'x': 0.409, 'y': 0.318, 'z': 0.4327, 'xyz': 0.7235},
- 'estimator_upper95_m': {'x': 0.5856, 'y': 0.4766, 'z': 0.9018, 'xyz': 1.194},
- 'estimator_rms_m': {'x': 0.4535, 'y': 0.3634, 'z': 0.6769, 'xyz': 0.8922},
+ 'estimator_mean_m': {'x': 0.4089, 'y': 0.318, 'z': 0.4327, 'xyz': 0.7235},
+ 'estimator_upper95_m': {'x': 0.5855, 'y': 0.4766, 'z': 0.9018, 'xyz': 1.194},
+ 'estimator_rms_m': {'x': 0.4535, 'y': 0.3635, 'z': 0.6769, 'xyz': 0.8922},
  'estimator_rms_upper95_m': {'x': 0.5879, 'y': 0.5035, 'z': 1.139, 'xyz': 1.354},
  'estimator_max_m': {'x': 0.6447, 'y': 0.6112, 'z': 1.593, 'xyz': 1.824},
  'seeds_over_stated_accuracy': {'x': 2, 'y': 1, 'z': 1},
- 'saturated_mean': 0.02414}
+ 'saturated_mean': 0.02413}
 
 # python -m experiments.seed_sweep --sensors perfect --seeds 0
 # (no noise: the seed changes nothing, one flight is the whole distribution; the EKF
@@ -72,12 +72,12 @@ PINNED_PERFECT = {'seeds': [0],
                   'p95': 0.0007354,
                   'max': 0.0007354,
                   'below_5cm': 1},
- 'tracking_mean_m': {'x': 0.0004004, 'y': 0.0006152, 'z': 4.478e-05, 'xyz': 0.0007354},
- 'estimator_mean_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
+ 'tracking_mean_m': {'x': 0.0004003, 'y': 0.0006153, 'z': 4.41e-05, 'xyz': 0.0007354},
+ 'estimator_mean_m': {'x': 0.0006241, 'y': 0.001915, 'z': 0.0002239, 'xyz': 0.002027},
  'estimator_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_rms_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
+ 'estimator_rms_m': {'x': 0.0006241, 'y': 0.001915, 'z': 0.0002239, 'xyz': 0.002027},
  'estimator_rms_upper95_m': {'x': None, 'y': None, 'z': None, 'xyz': None},
- 'estimator_max_m': {'x': 0.0006184, 'y': 0.001914, 'z': 0.0002187, 'xyz': 0.002023},
+ 'estimator_max_m': {'x': 0.0006241, 'y': 0.001915, 'z': 0.0002239, 'xyz': 0.002027},
  'seeds_over_stated_accuracy': {'x': 0, 'y': 0, 'z': 0},
  'saturated_mean': 0.0}
 

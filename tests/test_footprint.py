@@ -7,9 +7,9 @@ allows (bench/bench_footprint.py measures it):
 - the PID cascade (``--controller pid``), ``autopilot.control.pid_cascade``, and what
   only its design needs: python-control (which imports matplotlib) and scipy.signal
   (the LQR's Riccati equations and its zero-order hold come from scipy.linalg);
-- numba and LLVM: the EKF's kernels are an extension module built ahead of time
-  (``autopilot.estimation.build_kernels``; where it could not be built they run on the JIT,
-  and ``tests/test_ekf_native.py`` says whether it should have been);
+- numba and LLVM: the EKF's and the control frame's kernels are extension modules built
+  ahead of time (``autopilot.build_kernels``; where they could not be built they run on
+  the JIT, and ``tests/test_native_kernels.py`` says whether they should have been);
 - the delay design's worker pool (``multiprocessing``, ``concurrent.futures.process``),
   started at the first late frame of a real-time loop.
 
@@ -23,12 +23,15 @@ import sys
 
 import pytest
 
+from autopilot import native
+from autopilot.control import control_native
 from autopilot.estimation import ekf_native
 from tests.stack import PROJECT
 
 #: Modules the start path must not import (each is imported when its path is taken)
 PID_DESIGN = ("autopilot.control.pid_cascade", "control", "matplotlib", "scipy.signal")
-JIT_RUNTIME = ("numba", "llvmlite") if ekf_native.BUILD == ekf_native.AHEAD_OF_TIME else ()
+JIT_RUNTIME = ("numba", "llvmlite") \
+    if ekf_native.BUILD == control_native.BUILD == native.AHEAD_OF_TIME else ()
 LEFT_OUT = (*PID_DESIGN, *JIT_RUNTIME, "multiprocessing", "concurrent.futures.process")
 
 _BUILD_CORE = """

@@ -25,22 +25,21 @@ w_dot needs the snap (4th derivative of position) and the yaw acceleration; the
 segments in ``trajectory.py`` are smooth only up to jerk (snap steps at each ramp
 corner), so a torque feedforward would be a train of steps, and the torques on the
 paper's circle are tiny (w ~ 0.03 rad/s). The LQR's angular-rate loop supplies them.
+
+The arithmetic of ``thrust_attitude_rates`` is compiled
+(``autopilot.control.control_kernels.thrust_attitude_rates``).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from autopilot.control.control_native import thrust_attitude_rates as _thrust_attitude_rates
 from autopilot.control.trajectory import FlatOutput
 from autopilot.messages import Setpoint
 from autopilot.vehicle.frames import wrap_pi
 from autopilot.vehicle.params import VehicleParams
 
 __all__ = ["thrust_attitude_rates", "setpoint_from_flat"]
-
-_MIN_THRUST_N = 1e-9   # below this (free fall) the attitude is undefined: keep level
-
 
 Vec3 = tuple[float, float, float]
 
@@ -55,41 +54,11 @@ def thrust_attitude_rates(flat: FlatOutput, params: VehicleParams,
     attitude is undefined; it is then level at the reference yaw with zero roll and
     pitch rates.
     """
-    m, g, drag = params.mass_kg, params.gravity_m_s2, params.drag_n_per_m_s
-    vx, vy, vz = flat.velocity_m_s.tolist()
-    ax, ay, az = flat.acceleration_m_s2.tolist()
-    dx, dy, dz = disturbance_m_s2
-    ax, ay, az = ax - dx, ay - dy, az - dz
-    jx, jy, jz = flat.jerk_m_s3.tolist()
-    psi, psi_dot = flat.yaw_rad, flat.yaw_rate_rad_s
-    # Thrust vector and its time derivative [N, N/s].
-    tx, ty, tz = m * ax + drag * vx, m * ay + drag * vy, m * (az + g) + drag * vz
-    dtx, dty, dtz = m * jx + drag * ax, m * jy + drag * ay, m * jz + drag * az
-    thrust = math.sqrt(tx * tx + ty * ty + tz * tz)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
-    if thrust < _MIN_THRUST_N:
-        return thrust, (0.0, 0.0, wrap_pi(psi)), (0.0, 0.0, psi_dot)
-    zx, zy, zz = tx / thrust, ty / thrust, tz / thrust
-    # x_b = normalize(y_c x z_b), y_c = (-sin psi, cos psi, 0)
-    xx, xy, xz = cpsi * zz, spsi * zz, -spsi * zy - cpsi * zx
-    n = math.sqrt(xx * xx + xy * xy + xz * xz)
-    xx, xy, xz = xx / n, xy / n, xz / n
-    # y_b = z_b x x_b
-    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    # R = [x_b y_b z_b] -> ZYX Euler
-    phi = math.atan2(yz, zz)
-    theta = -math.asin(max(-1.0, min(1.0, xz)))
-    yaw = math.atan2(xy, xx)
-    # h = dz_b/dt = (dt/dt)_perp / T
-    along = zx * dtx + zy * dty + zz * dtz
-    hx, hy, hz = ((dtx - along * zx) / thrust, (dty - along * zy) / thrust,
-                  (dtz - along * zz) / thrust)
-    p = -(hx * yx + hy * yy + hz * yz)
-    q = hx * xx + hy * xy + hz * xz
-    # r from d/dt (x_b . y_c) = 0 with dx_b/dt = r y_b - q z_b, dy_c/dt = -psi_dot x_c
-    r = (psi_dot * (xx * cpsi + xy * spsi) + q * (-zx * spsi + zy * cpsi)) / (
-        -yx * spsi + yy * cpsi)
-    return thrust, (phi, theta, yaw), (p, q, r)
+    return _thrust_attitude_rates(
+        tuple(flat.velocity_m_s.tolist()), tuple(flat.acceleration_m_s2.tolist()),
+        tuple(flat.jerk_m_s3.tolist()), tuple(disturbance_m_s2), float(flat.yaw_rad),
+        float(flat.yaw_rate_rad_s),
+        (float(params.mass_kg), float(params.gravity_m_s2), float(params.drag_n_per_m_s)))
 
 
 def setpoint_from_flat(flat: FlatOutput, params: VehicleParams, *, time_s: float,

@@ -22,6 +22,9 @@ v K_v / K_p closes at v. The horizontal error keeps its direction. Without it th
 limit alone let the vehicle run at its tilt's acceleration until the velocity term
 balanced the whole error: a 20 m estimator reset (a GPS glitch outlasting the EKF's
 5 s gate) sent it off at 14.6 m/s, tilted 52°, into the ground.
+
+The error and the product are compiled (``autopilot.control.control_kernels``): numpy's
+per-call overhead on 12 numbers was most of the law's 12 us.
 """
 from __future__ import annotations
 
@@ -30,6 +33,7 @@ import math
 import numpy as np
 
 from autopilot.control.config import ControllerConfig
+from autopilot.control.control_native import law_command, tracking_error
 from autopilot.control.linear_model import hover_linearization
 from autopilot.control.lqr import (LqrDesign, UnstableLoopError, design_lqr,
                                    discrete_spectral_radius, minimum_stable_rate_hz)
@@ -38,7 +42,6 @@ from autopilot.vehicle.params import VehicleParams
 
 __all__ = ["LqrController", "design_controller"]
 
-_TWO_PI = 2.0 * math.pi
 MAX_TILT_ERROR_RAD = math.radians(35.0)   # the tilt a horizontal error may ask for
 #: The speeds [m/s] at which a position error is closed at most: horizontal, up, down
 SPEED_LIMITS_M_S = (5.0, 3.0, 1.0)
@@ -58,7 +61,7 @@ class LqrController:
         speed_limits_m_s: (horizontal, up, down) speeds a position error is closed at,
         at most [m/s]. None: no limit (the paper's law as written, for its
         reproduction)."""
-        self.K = np.array(K, dtype=float)
+        self.K = np.array(K, dtype=float, order="C")
         self._e = np.empty(12)
         #: the tilt an error may ask for now [rad] (None: no limit); the flight core
         #: lowers it while the vehicle takes off
@@ -66,8 +69,8 @@ class LqrController:
         k = self.K
         # (position gain, velocity gain, angle gain) of the x axis (pitch torque row) and
         # the y axis (roll torque row): the tilt an error asks for is their ratio
-        self._tilt_x = (k[2, 0], k[2, 3], k[2, 7])
-        self._tilt_y = (k[1, 1], k[1, 4], k[1, 6])
+        self._tilt_x = (float(k[2, 0]), float(k[2, 3]), float(k[2, 7]))
+        self._tilt_y = (float(k[1, 1]), float(k[1, 4]), float(k[1, 6]))
         # The position errors held at those speeds [m]: horizontal, below, above the
         # reference (None: no limit, or a K without position and velocity feedback)
         self._max_e = None
@@ -76,42 +79,30 @@ class LqrController:
             z = _kv_over_kp(k[0, 2], k[0, 5])
             if xy > 0.0 and z > 0.0:
                 v_xy, v_up, v_down = speed_limits_m_s
-                self._max_e = (v_xy * xy, v_up * z, v_down * z)
+                self._max_e = (float(v_xy * xy), float(v_up * z), float(v_down * z))
+
+    def _limits(self) -> tuple[float, float, float, float]:
+        """(horizontal, below, above [m], tilt [rad]) limits of the error; -1: none."""
+        tilt = self.max_tilt_error_rad
+        h, below, above = self._max_e or (-1.0, -1.0, -1.0)
+        return h, below, above, -1.0 if tilt is None else tilt
 
     def error(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
         """Tracking error X - X_ref in the controller's frame (reuses one buffer)."""
-        e = np.subtract(x, x_ref, out=self._e)
-        # Wrap the three angle errors to (-pi, pi].
-        e[6:9] = np.pi - np.mod(np.pi - e[6:9], _TWO_PI)
-        yaw = x[8]
-        if yaw != 0.0:
-            c, s = math.cos(yaw), math.sin(yaw)
-            ex, ey, evx, evy = e[0], e[1], e[3], e[4]
-            e[0], e[1] = c * ex + s * ey, -s * ex + c * ey
-            e[3], e[4] = c * evx + s * evy, -s * evx + c * evy
-        if self._max_e is not None:
-            horizontal, below, above = self._max_e
-            n = math.hypot(e[0], e[1])
-            if n > horizontal:
-                e[0] *= horizontal / n
-                e[1] *= horizontal / n
-            if e[2] > above:          # above the reference: the descent's limit
-                e[2] = above
-            elif e[2] < -below:
-                e[2] = -below
-        limit = self.max_tilt_error_rad
-        for (kp, kv, ka), i in ((self._tilt_x, 0), (self._tilt_y, 1)):
-            if limit is not None and ka != 0.0:
-                tilt = abs((kp * e[i] + kv * e[i + 3]) / ka)
-                if tilt > limit:
-                    scale = limit / tilt
-                    e[i] *= scale
-                    e[i + 3] *= scale
-        return e
+        tracking_error(_floats(x), _floats(x_ref), self._e, self._limits(), self._tilt_x,
+                       self._tilt_y)
+        return self._e
 
     def update(self, x: np.ndarray, setpoint: Setpoint) -> np.ndarray:
         """Thrust and torques [N, N m, N m, N m] for state `x` tracking `setpoint`."""
-        return setpoint.u_ff - self.K @ self.error(x, setpoint.x_ref)
+        return np.array(law_command(self.K, _floats(x), _floats(setpoint.x_ref),
+                                    _floats(setpoint.u_ff), self._e, self._limits(),
+                                    self._tilt_x, self._tilt_y))
+
+
+def _floats(a) -> np.ndarray:
+    """`a` as the kernels take it: contiguous float64 (the array itself when it is)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _kv_over_kp(kp: float, kv: float) -> float:

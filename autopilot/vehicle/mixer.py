@@ -56,7 +56,8 @@ With ``p = |P|``, ``r = |R|``, ``u = m Y`` and ``c`` (after the clip) in
 iff ``p k - B <= u <= A - p k`` (pair 1/3) and ``r k - A <= u <= B - r k`` (pair 2/4),
 with ``u`` between 0 and Y. Eliminating ``u`` (every lower bound below every upper
 bound) gives ``k`` in closed form; ``u`` is then the end of its interval towards Y.
-Exact, a few float operations, no iteration.
+Exact, a few float operations, no iteration. Its arithmetic is compiled
+(``autopilot.control.control_kernels.mix``).
 
 Why this order: thrust and roll/pitch torque keep the vehicle in the air and level,
 and a quadrotor's yaw authority (cQ, about 6 times smaller than d cT here) is the
@@ -83,6 +84,7 @@ from typing import Sequence
 
 import numpy as np
 
+from autopilot.control.control_native import mix as _mix
 from autopilot.vehicle.params import VehicleParams
 
 __all__ = ["effectiveness_matrix", "forward_mix", "MixResult", "InverseMixer"]
@@ -188,7 +190,6 @@ class InverseMixer:
         # stay exact: e.g. tau_phi must not touch rotors 1 and 3 at all.
         minv[np.abs(minv) < 1e-12 * np.abs(minv).max()] = 0.0
         self._minv = minv
-        self._m_rows = tuple(tuple(row) for row in self._m.tolist())
         # The hot path uses the inverse's structure (module docstring): one coefficient
         # each for thrust, roll/pitch and yaw. Taken from the inverse itself, and the
         # inverse checked to have that structure, so the two cannot drift apart.
@@ -203,6 +204,9 @@ class InverseMixer:
         self._s_min = w_min * w_min
         self._s_max = w_max * w_max
         self._tol = _REL_TOL * self._s_max
+        # what the compiled mix takes (control_kernels.mix)
+        self._coeffs = (self._a_t, self._a_rp, self._a_y, self._s_min, self._s_max, self._tol)
+        self._m = np.ascontiguousarray(self._m)
         ct = params.thrust_coeff
         self._thrust_min = 4.0 * ct * self._s_min
         self._thrust_max = 4.0 * ct * self._s_max
@@ -274,51 +278,6 @@ class InverseMixer:
         if not (math.isfinite(t) and math.isfinite(tau_phi) and math.isfinite(tau_theta)
                 and math.isfinite(tau_psi)):
             raise ValueError(f"wrench must be finite, got {list(wrench)}")
-        s_min, s_max, tol = self._s_min, self._s_max, self._tol
-        a_rp = self._a_rp
-        c = self._a_t * t
-        rr = a_rp * tau_phi      # roll part: +rr on rotor 2, -rr on rotor 4
-        pp = a_rp * tau_theta    # pitch part: +pp on rotor 3, -pp on rotor 1
-        y = self._a_y * tau_psi  # yaw part: +y on rotors 2, 4, -y on 1, 3
-        s = [c - pp - y, c + rr + y, c + pp - y, c - rr + y]
-        lo_ok, hi_ok = s_min - tol, s_max + tol
-        saturated = not (lo_ok <= s[0] <= hi_ok and lo_ok <= s[1] <= hi_ok
-                         and lo_ok <= s[2] <= hi_ok and lo_ok <= s[3] <= hi_ok)
-        if saturated:
-            # 1. Thrust clipped into range, then lowered (never raised) as far as the
-            # full roll and pitch need below the ceiling, but not below mid-range.
-            c = min(max(c, s_min), s_max)
-            p, r = abs(pp), abs(rr)
-            q = p if p > r else r
-            if attitude_first and c + q > s_max:
-                c = min(c, max(s_max - q, 0.5 * (s_min + s_max)))
-            a = c - s_min          # room below the common thrust level
-            b = s_max - c          # room above it
-            u_lo, u_hi = (0.0, y) if y >= 0.0 else (y, 0.0)
-            # 2. Largest k with some u in [u_lo, u_hi]: u's lower bounds
-            # (p k - b, r k - a, u_lo) each below its upper bounds (a - p k, b - r k,
-            # u_hi). Numerators are >= 0, so k stays in [0, 1].
-            k = 1.0
-            if q > 0.0:
-                k = min(k, 0.5 * (a + b) / q)
-                k = min(k, 2.0 * min(a, b) / (p + r))
-            if p > 0.0:
-                k = min(k, min(b + u_hi, a - u_lo) / p)
-            if r > 0.0:
-                k = min(k, min(a + u_hi, b - u_lo) / r)
-            # 3. The most yaw that fits with that k: the end of u's interval towards y.
-            if y > 0.0:
-                u = max(min(a - p * k, b - r * k, u_hi), 0.0)
-            elif y < 0.0:
-                u = min(max(p * k - b, r * k - a, u_lo), 0.0)
-            else:
-                u = 0.0
-            pp *= k
-            rr *= k
-            s = [c - pp - u, c + rr + u, c + pp - u, c - rr + u]
-
-        # Clamp only absorbs round-off (the scales above made every s_i feasible).
-        omega = [math.sqrt(min(max(si, s_min), s_max)) for si in s]
-        s = [w * w for w in omega]
-        achieved = [r[0] * s[0] + r[1] * s[1] + r[2] * s[2] + r[3] * s[3] for r in self._m_rows]
+        omega, saturated, achieved = _mix((t, tau_phi, tau_theta, tau_psi),
+                                          bool(attitude_first), self._coeffs, self._m)
         return MixResult(np.array(omega), saturated, np.array(achieved))
