@@ -403,7 +403,7 @@ class Commander:
         situation = Situation(t_s, wall_s, gcs_heard_wall_s, self.armed,
                               self.armed and not self.on_ground,
                               self.mode is FlightMode.AUTO_MISSION, imu_valid, estimate,
-                              tuple(self.nav.home_m) if self.home_set else None,
+                              tuple(self.nav.home_m.tolist()) if self.home_set else None,
                               battery_remaining, specific_force_flu, rotor_at_max)
         for trigger in self.failsafe.update(situation):
             self._act(trigger, t_s)

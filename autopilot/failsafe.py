@@ -62,6 +62,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from autopilot.links.mavlink import mavlink
 from autopilot.messages import StateEstimate
@@ -131,9 +132,9 @@ _FENCE_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TE
                   5: Action.LAND}
 
 
-@dataclass(frozen=True)
-class Situation:
-    """What the failsafes look at in one frame.
+class Situation(NamedTuple):
+    """What the failsafes look at in one frame (a named tuple, not a frozen dataclass:
+    one is built every frame, and a tuple is built in a third of the time).
 
     t_s: simulated time [s]; wall_s: wall clock now [s, monotonic]; gcs_heard_wall_s:
     when a ground station's HEARTBEAT last came [s, wall clock], None: never;

@@ -206,7 +206,7 @@ def test_one_rotor_pinned_at_its_maximum_for_3_s_in_the_air_lands_and_stays_so()
         seen = []
         for k in range(round((t1 - t0) / DT)):
             t = t0 + k * DT
-            sit = dataclasses.replace(situation(t, in_air=in_air), rotor_at_max=rotor)
+            sit = situation(t, in_air=in_air)._replace(rotor_at_max=rotor)
             seen += [(t, tr) for tr in m.update(sit)]
         return seen
     # GIVEN rotor 2 pinned for 2.9 s, a frame unpinned, then pinned again
@@ -232,7 +232,7 @@ def test_a_vehicle_on_its_side_is_seen_by_the_accelerometer_when_the_estimate_is
     on_side = dict(specific_force_flu=(0.0, 9.81, 0.3))
     seen = []
     for k in range(100):
-        seen += m.update(dataclasses.replace(situation(k * DT), **on_side))
+        seen += m.update(situation(k * DT)._replace(**on_side))
     (trigger,) = seen
     assert trigger.action is Action.TERMINATE
     assert trigger.text == "Attitude failure: roll 88 deg (accel), terminating"
@@ -241,8 +241,7 @@ def test_a_vehicle_on_its_side_is_seen_by_the_accelerometer_when_the_estimate_is
     m = FailsafeMonitor()
     for k in range(200):
         for f in ((0.0, 0.5, 12.0), (0.1, 0.0, 0.2)):
-            assert m.update(dataclasses.replace(
-                situation(k * DT, est=estimate(euler=(0.5, 0.0, 0.0))),
+            assert m.update(situation(k * DT, est=estimate(euler=(0.5, 0.0, 0.0)))._replace(
                 specific_force_flu=f)) == []
 
 

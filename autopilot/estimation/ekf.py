@@ -62,6 +62,7 @@ __all__ = ["EkfConfig", "Ekf", "NominalState", "FusionStats", "load_ekf_config",
 N_STATES = 19
 TH_, BA_, BBARO_ = slice(6, 9), slice(12, 15), 18   # attitude, accel bias, baro bias
 QUEUE_LENGTH = 16     # measurement groups waiting for a cycle, at most
+_Q_CACHE_SIZE = 8     # process-noise diagonals kept (`Ekf._process_noise`)
 
 
 @dataclass(frozen=True)
@@ -183,9 +184,8 @@ class Ekf:
         self._bgps = [0.0, 0.0, 0.0]
         self._bbaro = 0.0           # baro altitude - (origin altitude + p_z) [m]
         self.P = np.zeros((N_STATES, N_STATES))
-        self._Q = np.zeros(N_STATES)
         self._dx = np.zeros(N_STATES)
-        self._q_key = None
+        self._q_cache: dict[tuple, np.ndarray] = {}   # Q's diagonal per (dt, eph, epv)
         self._decay_dt = self._decay_value = None
         self._queue: deque = deque(maxlen=QUEUE_LENGTH)   # (fuse, args) waiting for a cycle
         self._unsettled: tuple | None = None   # the last sample's (R, f, w, dt, decay), its
@@ -373,22 +373,28 @@ class Ekf:
         return self._decay_value
 
     def _process_noise(self, dt: float, decay: float) -> np.ndarray:
-        """Diagonal of Q for a step dt (cached: dt and the receiver's accuracy rarely change)."""
+        """Diagonal of Q for a step dt, kept for the next steps of the same dt and
+        receiver accuracy. A few, not one: the IMU's time stamps are microseconds scaled
+        to seconds, so dt alternates between neighbouring floats (0.004 - 4e-14,
+        0.004 + 2e-14) and a cache of one missed on most frames (5 us each)."""
         gps = self._last_gps
         key = (dt, gps.eph_m if gps else 0.0, gps.epv_m if gps else 0.0)
-        if key != self._q_key:
+        Q = self._q_cache.get(key)
+        if Q is None:
             c = self.config
             sh2, sv2 = self._gps_variance(gps) if gps is not None else (0.0, 0.0)
             grow = c.gps_bias_share * (1.0 - decay * decay)
-            Q = self._Q
+            Q = np.zeros(N_STATES)
             Q[3:6] = c.accel_noise_density ** 2 * dt
             Q[6:9] = c.gyro_noise_density ** 2 * dt
             Q[9:12] = c.gyro_bias_walk ** 2 * dt
             Q[12:15] = c.accel_bias_walk ** 2 * dt
             Q[15:18] = (grow * sh2, grow * sh2, grow * sv2)
             Q[18] = c.baro_bias_walk ** 2 * dt
-            self._q_key = key
-        return self._Q
+            if len(self._q_cache) >= _Q_CACHE_SIZE:
+                self._q_cache.clear()      # (the receiver's accuracy changed: start over)
+            self._q_cache[key] = Q
+        return Q
 
     def _record(self) -> None:
         c, p, v = self._correction, self._p, self._v
@@ -622,6 +628,6 @@ class Ekf:
         gps = self._last_gps
         healthy = (gps is not None and t - gps.time_s < GPS_TIMEOUT_S
                    and t - self._last_position_fusion_s < self.config.gps_reset_timeout_s
-                   and all(math.isfinite(a) for a in (*self._p, *self._v)))
+                   and all(map(math.isfinite, (*self._p, *self._v))))
         return StateEstimate(t, tuple(self._p), tuple(self._v), self._q, euler, self._rates,
                              healthy)
