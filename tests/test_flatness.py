@@ -182,3 +182,20 @@ def test_free_fall_reference_stays_level():
     assert sp.u_ff[0] == pytest.approx(0.0, abs=1e-12)
     assert np.all(np.isfinite(sp.x_ref))
     assert sp.x_ref[6:9] == pytest.approx([0.0, 0.0, 1.0])
+
+
+def test_the_compiled_feedforward_takes_sequences_and_refuses_a_wrong_length():
+    # The built kernel reads exact tuples of floats and checks nothing (a list or a
+    # tuple of another length crashed the process): the wrapper makes them, or refuses
+    ref = flat(acc=(0.3, -0.2, 0.1), vel=(1.0, 0.5, 0.0), jerk=(0.01, 0.0, -0.02), yaw=0.4)
+    want = thrust_attitude_rates(ref, DRAGGY, (0.1, 0.2, -0.05))
+    # GIVEN the disturbance as a list, an int array and numpy scalars THEN the same answer
+    for same in ([0.1, 0.2, -0.05], np.array([0.1, 0.2, -0.05]),
+                 tuple(np.array([0.1, 0.2, -0.05]))):
+        assert thrust_attitude_rates(ref, DRAGGY, same) == want
+    assert thrust_attitude_rates(ref, DRAGGY, np.zeros(3, int)) == thrust_attitude_rates(ref, DRAGGY)
+    # AND a disturbance or a reference of another length is a ValueError
+    with pytest.raises(ValueError):
+        thrust_attitude_rates(ref, DRAGGY, (0.1, 0.2))
+    with pytest.raises(ValueError):
+        thrust_attitude_rates(flat(acc=(0.3, -0.2, 0.1, 0.0)), DRAGGY)

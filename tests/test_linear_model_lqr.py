@@ -127,6 +127,29 @@ def test_law_is_u_ff_minus_k_e():
     np.testing.assert_allclose(c.update(x, sp), sp.u_ff - c.K @ x)
 
 
+def test_the_compiled_law_takes_any_numbers_and_refuses_a_wrong_length():
+    # The built kernels read the memory they are handed as 12 float64s, checking
+    # nothing: a float32 state crashed the process (SIGSEGV) before the law converted it
+    c = LqrController(np.arange(48.0).reshape(4, 12))
+    x = np.linspace(0.01, 0.12, 12)
+    x[8] = 0.0
+    sp = Setpoint(0.0, np.zeros(12), np.array([1.0, 2.0, 3.0, 4.0]))
+    want = c.update(x, sp)
+    # GIVEN the same state as float32 values, as a list, and strided in a larger array
+    # THEN each gives the float64 state's command (float32 to its own rounding)
+    np.testing.assert_allclose(c.update(x.astype(np.float32), sp), want, rtol=1e-6)
+    np.testing.assert_array_equal(c.update(x.tolist(), sp), want)
+    np.testing.assert_array_equal(c.update(np.repeat(x, 2)[::2], sp), want)
+    # AND a state, a reference or a feedforward of another length is refused, not read
+    for bad_x, bad_sp in ((x[:11], sp), (np.r_[x, 0.0], sp),
+                          (x, Setpoint(0.0, np.zeros(6), sp.u_ff)),
+                          (x, Setpoint(0.0, np.zeros(12), np.zeros(3)))):
+        with pytest.raises(ValueError):
+            c.update(bad_x, bad_sp)
+    with pytest.raises(ValueError):
+        LqrController(np.ones((4, 11)))
+
+
 def test_a_large_horizontal_error_asks_for_35_degrees_of_tilt_at_most():
     from autopilot.control.law import MAX_TILT_ERROR_RAD
     law, _ = design_controller(load_vehicle(), load_controller())

@@ -54,10 +54,15 @@ def thrust_attitude_rates(flat: FlatOutput, params: VehicleParams,
     attitude is undefined; it is then level at the reference yaw with zero roll and
     pitch rates.
     """
+    # Unpacked into exact tuples of floats here: the built kernel checks nothing, and a
+    # list or a tuple of another length is memory it misreads (it crashed the process)
+    vx, vy, vz = flat.velocity_m_s.tolist()
+    ax, ay, az = flat.acceleration_m_s2.tolist()
+    jx, jy, jz = flat.jerk_m_s3.tolist()
+    dx, dy, dz = disturbance_m_s2
     return _thrust_attitude_rates(
-        tuple(flat.velocity_m_s.tolist()), tuple(flat.acceleration_m_s2.tolist()),
-        tuple(flat.jerk_m_s3.tolist()), tuple(disturbance_m_s2), float(flat.yaw_rad),
-        float(flat.yaw_rate_rad_s),
+        (vx, vy, vz), (ax, ay, az), (jx, jy, jz), (float(dx), float(dy), float(dz)),
+        float(flat.yaw_rad), float(flat.yaw_rate_rad_s),
         (float(params.mass_kg), float(params.gravity_m_s2), float(params.drag_n_per_m_s)))
 
 

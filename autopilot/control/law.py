@@ -61,7 +61,9 @@ class LqrController:
         speed_limits_m_s: (horizontal, up, down) speeds a position error is closed at,
         at most [m/s]. None: no limit (the paper's law as written, for its
         reproduction)."""
-        self.K = np.array(K, dtype=float, order="C")
+        self.K = np.array(K, dtype=np.float64, order="C")
+        if self.K.shape != (4, 12):
+            raise ValueError(f"K must be 4x12, got {self.K.shape}")
         self._e = np.empty(12)
         #: the tilt an error may ask for now [rad] (None: no limit); the flight core
         #: lowers it while the vehicle takes off
@@ -89,20 +91,25 @@ class LqrController:
 
     def error(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
         """Tracking error X - X_ref in the controller's frame (reuses one buffer)."""
-        tracking_error(_floats(x), _floats(x_ref), self._e, self._limits(), self._tilt_x,
-                       self._tilt_y)
+        tracking_error(_floats(x, 12), _floats(x_ref, 12), self._e, self._limits(),
+                       self._tilt_x, self._tilt_y)
         return self._e
 
     def update(self, x: np.ndarray, setpoint: Setpoint) -> np.ndarray:
         """Thrust and torques [N, N m, N m, N m] for state `x` tracking `setpoint`."""
-        return np.array(law_command(self.K, _floats(x), _floats(setpoint.x_ref),
-                                    _floats(setpoint.u_ff), self._e, self._limits(),
+        return np.array(law_command(self.K, _floats(x, 12), _floats(setpoint.x_ref, 12),
+                                    _floats(setpoint.u_ff, 4), self._e, self._limits(),
                                     self._tilt_x, self._tilt_y))
 
 
-def _floats(a) -> np.ndarray:
-    """`a` as the kernels take it: contiguous float64 (the array itself when it is)."""
-    return np.ascontiguousarray(a, dtype=np.float64)
+def _floats(a, n: int) -> np.ndarray:
+    """`a` as the kernels take it: n contiguous float64 (the array itself when it is).
+    Checked here because the built kernels check nothing: they read the memory they are
+    given as that (another dtype or a shorter array read garbage, or crashed the process)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"expected {n} numbers, got shape {a.shape}")
+    return a
 
 
 def _kv_over_kp(kp: float, kv: float) -> float:

@@ -429,7 +429,7 @@ class Ekf:
         """
         stats = self.stats[name]
         accepted, ratio, nis = fuse_group(
-            self.P, self._dx, np.array([[i for i, _ in h] for h, _, _ in rows]),
+            self.P, self._dx, np.array([[i for i, _ in h] for h, _, _ in rows], dtype=np.int64),
             np.array([[c for _, c in h] for h, _, _ in rows], dtype=float),
             np.array([row[1] for row in rows], dtype=float),
             np.array([row[2] for row in rows], dtype=float), gate_sigma * gate_sigma)

@@ -206,7 +206,7 @@ class InverseMixer:
         self._tol = _REL_TOL * self._s_max
         # what the compiled mix takes (control_kernels.mix)
         self._coeffs = (self._a_t, self._a_rp, self._a_y, self._s_min, self._s_max, self._tol)
-        self._m = np.ascontiguousarray(self._m)
+        self._m = np.ascontiguousarray(self._m, dtype=np.float64)   # (the kernel reads it so)
         ct = params.thrust_coeff
         self._thrust_min = 4.0 * ct * self._s_min
         self._thrust_max = 4.0 * ct * self._s_max
@@ -278,6 +278,8 @@ class InverseMixer:
         if not (math.isfinite(t) and math.isfinite(tau_phi) and math.isfinite(tau_theta)
                 and math.isfinite(tau_psi)):
             raise ValueError(f"wrench must be finite, got {list(wrench)}")
+        # (four floats, unpacked above: the built kernel checks nothing, and another
+        # length is memory it misreads)
         omega, saturated, achieved = _mix((t, tau_phi, tau_theta, tau_psi),
                                           bool(attitude_first), self._coeffs, self._m)
         return MixResult(np.array(omega), saturated, np.array(achieved))
