@@ -426,7 +426,10 @@ class FlightCore:
         return MissionProgress(self._reached, None if mission is None else mission.current_seq,
                                *self._mission_status())
 
-    def snapshot(self) -> Snapshot:
+    def snapshot(self, estimator_status: bool = True) -> Snapshot:
+        """What happened (telemetry takes one when a stream is due). estimator_status:
+        with the estimator's innovation status (ESTIMATOR_STATUS; about 8 us: the
+        in-process experiments, which take one every frame for their log, leave it out)."""
         cmd, est, t = self.commander, self.estimator, self.time_s
         progress = self.mission_progress()
         return Snapshot(
@@ -436,7 +439,8 @@ class FlightCore:
             self._battery, sum(self.command) / 4.0,
             progress.seq, progress.reached, progress.state, progress.mode,
             self.saturated, self.saturated_cycles / self.armed_cycles if self.armed_cycles else 0.0,
-            cmd.system_status, self._fence_status())
+            cmd.system_status, self._fence_status(),
+            est.status() if estimator_status else None)
 
     def _fence_status(self) -> tuple[bool, bool]:
         """(the geofence has a limit, it is not breached)."""

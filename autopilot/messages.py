@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "BatterySample", "StateEstimate",
-           "Setpoint", "SensorHealth", "SENSOR_TIMEOUT_S", "SensorFrame", "MissionProgress",
+           "Setpoint", "SensorHealth", "EstimatorStatus", "SENSOR_TIMEOUT_S", "SensorFrame", "MissionProgress",
            "Snapshot"]
 
 Vec3 = tuple[float, float, float]
@@ -124,6 +124,33 @@ class SensorHealth:
 
 
 @dataclass(frozen=True)
+class EstimatorStatus:
+    """How the estimator's aiding went, at `time_s` [s] (MAVLink's ESTIMATOR_STATUS).
+
+    attitude, vertical, horizontal: the attitude, the height and vertical speed, and the
+    horizontal position and velocity are estimated and fit to fly on. gps_refused: the
+    newest GPS position or velocity failed its innovation gate (PX4's GPS_GLITCH).
+    The ratios are the newest innovation test ratios of each measurement, innovation^2 /
+    (gate^2 x innovation variance), as PX4's EKF2 computes them: below 1 the measurement
+    was fused, above 1 refused (pos_vert_ratio: the worse of GPS height and barometer).
+    pos_horiz_accuracy_m, pos_vert_accuracy_m: 1-sigma of the position estimate [m]
+    (horizontal: the worse axis).
+    """
+
+    time_s: float
+    attitude: bool
+    vertical: bool
+    horizontal: bool
+    gps_refused: bool
+    vel_ratio: float
+    pos_horiz_ratio: float
+    pos_vert_ratio: float
+    mag_ratio: float
+    pos_horiz_accuracy_m: float
+    pos_vert_accuracy_m: float
+
+
+@dataclass(frozen=True)
 class SensorFrame:
     """One sensor frame: everything the simulator sent for `time_usec` [us], decoded.
 
@@ -206,7 +233,8 @@ class Snapshot:
     mission_state, mission_mode: MISSION_CURRENT's fields; saturated: the mixer had to
     desaturate this frame's command; saturated_fraction: of the armed control cycles,
     those it had to; system_status: HEARTBEAT's MAV_STATE (a failsafe makes it
-    CRITICAL); fence: (enabled, not breached) for SYS_STATUS's geofence bit.
+    CRITICAL); fence: (enabled, not breached) for SYS_STATUS's geofence bit;
+    estimator_status: the EKF's innovation ratios and validity (ESTIMATOR_STATUS).
     """
 
     time_s: float
@@ -231,3 +259,4 @@ class Snapshot:
     saturated_fraction: float
     system_status: int
     fence: tuple[bool, bool]
+    estimator_status: "EstimatorStatus | None" = None   # None: the estimator has none

@@ -25,7 +25,8 @@ import math
 
 from autopilot.control.trajectory import FlatOutput
 from autopilot.links.mavlink import mavlink
-from autopilot.messages import BatterySample, GpsFix, SensorHealth, StateEstimate
+from autopilot.messages import (BatterySample, EstimatorStatus, GpsFix, SensorHealth,
+                                StateEstimate)
 from autopilot.vehicle.frames import (enu_to_ned, euler_enu_flu_to_ned_frd, flu_to_frd,
                                       quat_enu_flu_to_ned_frd)
 from autopilot.vehicle.geodetic import local_frame
@@ -35,19 +36,21 @@ __all__ = ["StreamSchedule", "DEFAULT_RATES_HZ", "STREAM_IDS", "attitude", "loca
            "sys_status", "extended_sys_state", "heartbeat", "gps_raw_int",
            "attitude_quaternion", "vfr_hud", "battery_status", "charge_state",
            "autopilot_version", "message_interval", "firmware_version", "vehicle_uid",
-           "CAPABILITIES", "FLIGHT_SW_VERSION", "BATTERY_TIMEOUT_S", "BATTERY_THRESHOLDS"]
+           "estimator_status", "CAPABILITIES", "FLIGHT_SW_VERSION", "BATTERY_TIMEOUT_S",
+           "BATTERY_THRESHOLDS"]
 
 #: Stream rates on the simulated clock [Hz]. 25 Hz is enough to measure a flight to
 #: well below a millimetre (positions come with velocities: Hermite interpolation),
 #: and in lockstep at 8-20x every message costs both ends CPU, so the rest is modest:
 #: ATTITUDE_QUATERNION says what ATTITUDE does (10 Hz), GPS_RAW_INT at half the
-#: receiver's 10 Hz, VFR_HUD at QGroundControl's usual 4 Hz, BATTERY_STATUS 1 Hz.
+#: receiver's 10 Hz, VFR_HUD at QGroundControl's usual 4 Hz, BATTERY_STATUS 1 Hz,
+#: ESTIMATOR_STATUS at PX4's 0.5 Hz.
 DEFAULT_RATES_HZ = {
     "ATTITUDE": 25.0, "LOCAL_POSITION_NED": 25.0, "POSITION_TARGET_LOCAL_NED": 25.0,
     "GLOBAL_POSITION_INT": 10.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 1.0, "GPS_GLOBAL_ORIGIN": 1.0, "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 1.0, "GPS_RAW_INT": 5.0, "ATTITUDE_QUATERNION": 10.0,
-    "VFR_HUD": 4.0, "BATTERY_STATUS": 1.0,
+    "VFR_HUD": 4.0, "BATTERY_STATUS": 1.0, "ESTIMATOR_STATUS": 0.5,
 }
 
 #: MAVLink message id -> stream name, for SET_MESSAGE_INTERVAL / MESSAGE_INTERVAL: every
@@ -411,6 +414,30 @@ def charge_state(sample: BatterySample) -> int:
     if left <= low:
         return mavlink.MAV_BATTERY_CHARGE_STATE_LOW
     return mavlink.MAV_BATTERY_CHARGE_STATE_OK
+
+
+#: ESTIMATOR_STATUS_FLAGS for what an EstimatorStatus says is fit to fly on
+_EST_VERTICAL = mavlink.ESTIMATOR_VELOCITY_VERT | mavlink.ESTIMATOR_POS_VERT_ABS
+_EST_HORIZONTAL = (mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL
+                   | mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL
+                   | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS)
+
+
+def estimator_status(mav, status: EstimatorStatus):
+    """ESTIMATOR_STATUS: time_usec (simulated), the flags of what is fit to fly on
+    (ATTITUDE; VELOCITY_VERT and POS_VERT_ABS; VELOCITY_HORIZ, POS_HORIZ_REL/ABS and
+    PRED_POS_HORIZ_REL/ABS; GPS_GLITCH while the newest GPS measurement is refused),
+    the innovation test ratios as PX4's EKF2 sends them (innovation^2 / (gate^2 x its
+    variance): above 1 refused), hagl and tas ratios 0 (no range finder, no airspeed),
+    and the position's 1-sigma accuracy [m]."""
+    flags = ((mavlink.ESTIMATOR_ATTITUDE if status.attitude else 0)
+             | (_EST_VERTICAL if status.vertical else 0)
+             | (_EST_HORIZONTAL if status.horizontal else 0)
+             | (mavlink.ESTIMATOR_GPS_GLITCH if status.gps_refused else 0))
+    return _packable(mav.estimator_status_encode(
+        _time_usec(status.time_s), flags, status.vel_ratio, status.pos_horiz_ratio,
+        status.pos_vert_ratio, status.mag_ratio, 0.0, 0.0, status.pos_horiz_accuracy_m,
+        status.pos_vert_accuracy_m))
 
 
 def battery_status(mav, sample: BatterySample, battery_id: int = 0):

@@ -68,6 +68,9 @@ STREAMS = {
     "MISSION_CURRENT": lambda mav, s, p: p.missions.mission_current(s.mission_state,
                                                                    s.mission_mode),
     "NAMED_VALUE_FLOAT": _cycle_stats,
+    "ESTIMATOR_STATUS": lambda mav, s, p: None if s.estimator_status is None
+        or not s.estimator_status.attitude       # (not before its initialisation)
+        else telemetry.estimator_status(mav, s.estimator_status),
     "AUTOPILOT_VERSION": lambda mav, s, p: telemetry.autopilot_version(mav, p.system_id),
 }
 

@@ -139,7 +139,7 @@ def fly_with_sensors(profile: str = "rtk", seed: int = 0, laps: int = 2,
         elif flown and not core.commander.armed and duration_s is None:
             break
         sim.command(list(controls), armed)
-        snap = core.snapshot()
+        snap = core.snapshot(estimator_status=False)
         if truth is None:
             e = snap.estimate
         log.time_s.append(t)

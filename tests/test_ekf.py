@@ -311,6 +311,47 @@ def test_a_one_second_gps_glitch_is_rejected_and_the_estimate_stays_in_its_bound
     assert est.estimate().healthy
 
 
+def test_the_status_says_a_glitch_is_refused_while_it_lasts():
+    # GIVEN the gps profile, every fix 20 m north from 15 s to 16 s (as above)
+    seen = {}
+
+    def observer(t, sim, est):
+        seen[round(t, 3)] = est.status()
+
+    fly_with_sensors("gps", seed=1, duration_s=20.0, control_on_truth=True,
+                     observer=observer, gps_filter=_glitch(15.0, 1.0))
+    during = [s for t, s in seen.items() if 15.25 <= t < 16.0]
+    after = [s for t, s in seen.items() if t >= 17.0]
+    # THEN (ESTIMATOR_STATUS's content) while the glitched fixes come the newest one is
+    # refused: its horizontal test ratio above 1, GPS_GLITCH, and the solution still
+    # valid (the IMU carries it); once they are good again, nothing is refused
+    assert during and all(s.gps_refused and s.pos_horiz_ratio > 1.0 and s.horizontal
+                          for s in during)
+    assert after and not any(s.gps_refused for s in after)
+    assert all(s.attitude and s.vertical and s.horizontal and s.pos_horiz_ratio <= 1.0
+               and 0.0 < s.pos_horiz_accuracy_m < 5.0 for s in after)
+
+
+def test_the_status_says_so_when_the_filter_is_told_the_wrong_sensors():
+    # GIVEN the rtk receiver, and the EKF flown once with its own tuning (estimator.toml's
+    # defaults) and once with the perfect sensors' (it then trusts the fixes far more than they deserve: the README's
+    # mis-tuning, 359 of 807 fixes refused on the circle)
+    from autopilot.estimation.select import load_estimator_config
+    refused = {}
+    for tuning in (None, "perfect"):
+        statuses = []
+        fly_with_sensors("rtk", seed=0, duration_s=30.0, control_on_truth=True,
+                         estimator=load_estimator_config(tuning=tuning),
+                         observer=lambda t, sim, est: statuses.append(est.status()))
+        ready = [s for s in statuses[round(10.0 / 0.004):]]     # from 10 s on
+        refused[tuning] = sum(s.gps_refused for s in ready) / len(ready)
+    # THEN told the right sensors its newest fix is refused almost never, and told the
+    # wrong ones much of the time: what a ground station shows its user as GPS_GLITCH
+    # (measured, the flights deterministic: 0.0 and 0.255 of the frames from 10 s on)
+    assert refused[None] < 0.02
+    assert refused["perfect"] > 0.2
+
+
 @pytest.mark.parametrize("profile, seed", [("gps", 1), ("gps", 2), ("rtk", 1)])
 def test_a_lasting_gps_jump_is_taken_after_the_reset_timeout(profile, seed):
     # GIVEN a jump that does not end, THEN after gps_reset_timeout_s of refusals the

@@ -12,8 +12,8 @@ https://mavlink.io/en/guide/message_rates.html, and docs/mavlink_interface.md:
   runs several times faster than real time).
 - MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION) and the legacy
   MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ACK, then AUTOPILOT_VERSION.
-- The fields of GPS_RAW_INT, ATTITUDE_QUATERNION, VFR_HUD, BATTERY_STATUS, SYS_STATUS and
-  MISSION_CURRENT (1 Hz, and at once on a change of the mission state).
+- The fields of GPS_RAW_INT, ATTITUDE_QUATERNION, VFR_HUD, BATTERY_STATUS, ESTIMATOR_STATUS,
+  SYS_STATUS and MISSION_CURRENT (1 Hz, and at once on a change of the mission state).
 
 The tests at rest come first; the module ends with one mission flight (a fixture) whose
 recording the last tests read. Every stack runs on its own free loopback ports.
@@ -128,8 +128,9 @@ def test_default_intervals_are_the_documented_rates(gcs):
     # GIVEN streams nobody has changed; WHEN their intervals are asked for, both ways
     # THEN each is 1 / its documented rate (docs/mavlink_interface.md), in microseconds
     for msg_id, hz in ((ATTITUDE, 25), (M.MAVLINK_MSG_ID_GPS_RAW_INT, 5),
-                       (M.MAVLINK_MSG_ID_VFR_HUD, 4), (M.MAVLINK_MSG_ID_BATTERY_STATUS, 1)):
-        assert intervals(gcs, msg_id) == (1_000_000 // hz,) * 2, msg_id
+                       (M.MAVLINK_MSG_ID_VFR_HUD, 4), (M.MAVLINK_MSG_ID_BATTERY_STATUS, 1),
+                       (M.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 0.5)):
+        assert intervals(gcs, msg_id) == (int(1_000_000 / hz),) * 2, msg_id
     # AND the default rate is what arrives: ATTITUDE every 40 ms of simulated time
     assert_period(after(gcs, len(gcs.received) - 1, "ATTITUDE", 12), 40)
 
@@ -290,6 +291,24 @@ def test_vfr_hud_at_rest(gcs):
     assert hud.alt == pytest.approx(HOME[2], abs=0.05)
     assert abs(hud.groundspeed) < 0.01 and abs(hud.airspeed) < 0.01 and abs(hud.climb) < 0.01
     assert hud.throttle == 0
+
+
+def test_estimator_status_at_rest_is_a_full_solution_every_2_s(gcs):
+    first = gcs.wait("ESTIMATOR_STATUS", 10)
+    second = gcs.wait("ESTIMATOR_STATUS", 10)
+    # THEN (PX4's 0.5 Hz) two of them 2 s apart on the simulated clock
+    assert second.time_usec - first.time_usec == 2_000_000
+    # AND the solution is whole: attitude, vertical and horizontal, nothing refused
+    full = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
+            | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
+            | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
+    assert second.flags == full
+    # AND every innovation test ratio is below 1 (fused), none for sensors it lacks, and
+    # the position known to well under a metre
+    assert all(0.0 <= r < 1.0 for r in (second.vel_ratio, second.pos_horiz_ratio,
+                                        second.pos_vert_ratio, second.mag_ratio))
+    assert (second.hagl_ratio, second.tas_ratio) == (0.0, 0.0)
+    assert 0.0 < second.pos_horiz_accuracy < 0.5 and 0.0 < second.pos_vert_accuracy < 0.5
 
 
 def test_battery_status_at_rest_is_a_full_pack_drawing_the_avionics(gcs):

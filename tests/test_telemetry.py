@@ -20,8 +20,8 @@ from autopilot.cycle_stats import CycleHistogram, CycleLoad
 from autopilot.estimation.complementary import ComplementaryEstimator, load_complementary_config
 from autopilot.estimation.ekf import Ekf, load_ekf_config
 from autopilot.links.mavlink import encoder, mavlink as M
-from autopilot.messages import (BaroSample, BatterySample, GpsFix, ImuSample, MagSample,
-                                SensorHealth, Snapshot, StateEstimate)
+from autopilot.messages import (BaroSample, BatterySample, EstimatorStatus, GpsFix, ImuSample,
+                                MagSample, SensorHealth, Snapshot, StateEstimate)
 from autopilot.mission.protocol import MissionServer
 from autopilot.modes import FlightMode
 from autopilot.telemetry_publisher import STREAMS, TelemetryPublisher
@@ -152,6 +152,30 @@ def test_battery_status_relays_the_measurement():
         M.MAV_BATTERY_CHARGE_STATE_OK, 0, 0, 0)
     # AND it comes from the autopilot (its system id)
     assert m.get_srcSystem() == 1
+
+
+def test_estimator_status_says_what_is_fit_to_fly_on_and_the_test_ratios():
+    # GIVEN an estimate valid everywhere, its GPS velocity just refused (ratio 1.7)
+    status = EstimatorStatus(12.5, True, True, True, True, 1.7, 0.36, 0.02, 0.11, 0.018, 0.027)
+    m = rt(T.estimator_status(MAV, status))
+    # THEN ESTIMATOR_STATUS carries the ratios as given, no range finder or airspeed, the
+    # 1-sigma accuracies [m], the simulated time [us], and every flag of a full
+    # solution with GPS_GLITCH (common.xml ESTIMATOR_STATUS_FLAGS)
+    assert m.get_type() == "ESTIMATOR_STATUS" and m.time_usec == 12_500_000
+    assert (m.vel_ratio, m.pos_horiz_ratio, m.pos_vert_ratio, m.mag_ratio) == pytest.approx(
+        (1.7, 0.36, 0.02, 0.11))
+    assert (m.hagl_ratio, m.tas_ratio) == (0.0, 0.0)
+    assert (m.pos_horiz_accuracy, m.pos_vert_accuracy) == pytest.approx((0.018, 0.027))
+    assert m.flags == (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ
+                       | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_HORIZ_REL
+                       | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
+                       | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+                       | M.ESTIMATOR_GPS_GLITCH)
+    # AND without a horizontal solution only the attitude and the height are claimed
+    m = rt(T.estimator_status(MAV, EstimatorStatus(1.0, True, True, False, False, 0.0, 0.0,
+                                                   0.1, 0.1, 5.0, 0.1)))
+    assert m.flags == (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT
+                       | M.ESTIMATOR_POS_VERT_ABS)
 
 
 def test_battery_status_unknowns_and_charge_states():
@@ -421,8 +445,8 @@ _NAMES = tuple(EXTREMES)
 
 
 def _absurd_snapshot(pick):
-    """A Snapshot whose estimate, sensor health, GPS fix, battery sample, reference and
-    home take `pick(i)` for their i-th number (the rest as a flying vehicle has them:
+    """A Snapshot whose estimate, sensor health, GPS fix, battery sample, reference,
+    home and estimator status take `pick(i)` for their i-th number (the rest as a flying vehicle has them:
     armed, home set, an origin: so every stream has something to say)."""
     numbers = (pick(i) for i in range(1000))
 
@@ -443,7 +467,7 @@ def _absurd_snapshot(pick):
                     GpsFix(v(), v(), v(), v(), vec(3), v(), v(), v(), v()),
                     BatterySample(v(), v(), v(), v(), v(), v()),
                     0.5, 0, (), M.MISSION_STATE_ACTIVE, 1, False, 0.0, M.MAV_STATE_ACTIVE,
-                    (True, True))
+                    (True, True), EstimatorStatus(v(), True, True, True, True, *vec(6)))
 
 
 def _publisher():

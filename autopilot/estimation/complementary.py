@@ -248,6 +248,10 @@ class ComplementaryEstimator:
         """No bias states here: zero (the EKF's API)."""
         return (0.0, 0.0, 0.0)
 
+    def status(self) -> None:
+        """No innovation test ratios: no gates (telemetry sends no ESTIMATOR_STATUS)."""
+        return None
+
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:
         """Which sensors are fresh and in use at `t_s` [s] (default: the newest IMU
         sample's time): see `SensorHealth`. No gates here: once initialised, every

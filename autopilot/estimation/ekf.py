@@ -51,8 +51,8 @@ from autopilot.estimation.ekf_native import fuse_group, propagate_covariance
 from autopilot.estimation.ground_level import (GPS_TIMEOUT_S, StillAverage,
                                                level_from_specific_force)
 from autopilot.estimation.lowpass import LowPass2p
-from autopilot.messages import (BaroSample, GpsFix, ImuSample, MagSample, SensorHealth,
-                                 StateEstimate)
+from autopilot.messages import (BaroSample, EstimatorStatus, GpsFix, ImuSample, MagSample,
+                                 SensorHealth, StateEstimate)
 from autopilot.vehicle.frames import (euler_to_quat, quat_integrate, quat_to_euler,
                                       quat_to_rotation, wrap_pi)
 from autopilot.vehicle.geodetic import local_frame
@@ -625,9 +625,34 @@ class Ekf:
         if not self.initialised:
             return StateEstimate(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self._q, euler,
                                  self._rates, False)
-        gps = self._last_gps
-        healthy = (gps is not None and t - gps.time_s < GPS_TIMEOUT_S
-                   and t - self._last_position_fusion_s < self.config.gps_reset_timeout_s
-                   and all(map(math.isfinite, (*self._p, *self._v))))
         return StateEstimate(t, tuple(self._p), tuple(self._v), self._q, euler, self._rates,
-                             healthy)
+                             self._healthy(t))
+
+    def _healthy(self, t: float) -> bool:
+        """The estimate is fit to fly on at `t` [s]: a fresh fix, a position fused within
+        the reset timeout, and finite (the estimator is initialised)."""
+        gps = self._last_gps
+        return (gps is not None and t - gps.time_s < GPS_TIMEOUT_S
+                and t - self._last_position_fusion_s < self.config.gps_reset_timeout_s
+                and all(map(math.isfinite, (*self._p, *self._v))))
+
+    def status(self) -> EstimatorStatus:
+        """The innovation test ratios and what is fit to fly on, now (ESTIMATOR_STATUS:
+        a ground station is to tell its user of a ratio above 1, a measurement refused)."""
+        t = self._time_s if self._time_s is not None else 0.0
+        st = self.stats
+        if not self.initialised:
+            return EstimatorStatus(t, False, False, False, False, 0.0, 0.0, 0.0, 0.0,
+                                   math.nan, math.nan)
+        used = [st[k].last_accepted_s for k in ("baro", "gps_vpos")]
+        height_used_s = max((u for u in used if u is not None), default=None)
+        vertical = (height_used_s is not None
+                    and t - height_used_s < self.config.gps_reset_timeout_s
+                    and math.isfinite(self._p[2]) and math.isfinite(self._v[2]))
+        P = self.P
+        hpos, vel = st["gps_hpos"].last_test_ratio, st["gps_vel"].last_test_ratio
+        return EstimatorStatus(
+            t, all(map(math.isfinite, self._q)), vertical, self._healthy(t),
+            not (hpos <= 1.0 and vel <= 1.0), vel, hpos,
+            max(st["gps_vpos"].last_test_ratio, st["baro"].last_test_ratio),
+            st["mag"].last_test_ratio, math.sqrt(max(P[0, 0], P[1, 1])), math.sqrt(P[2, 2]))
