@@ -428,8 +428,9 @@ class FlightCore:
 
     def snapshot(self, estimator_status: bool = True) -> Snapshot:
         """What happened (telemetry takes one when a stream is due). estimator_status:
-        with the estimator's innovation status (ESTIMATOR_STATUS; about 8 us: the
-        in-process experiments, which take one every frame for their log, leave it out)."""
+        with the estimator's innovation status (about 8 us: telemetry asks for it when
+        ESTIMATOR_STATUS is due, and the in-process experiments, which take one every
+        frame for their log, leave it out)."""
         cmd, est, t = self.commander, self.estimator, self.time_s
         progress = self.mission_progress()
         return Snapshot(

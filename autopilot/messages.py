@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ImuSample", "MagSample", "BaroSample", "GpsFix", "BatterySample", "StateEstimate",
-           "Setpoint", "SensorHealth", "EstimatorStatus", "SENSOR_TIMEOUT_S", "SensorFrame", "MissionProgress",
-           "Snapshot"]
+           "Setpoint", "SensorHealth", "EstimatorStatus", "SENSOR_TIMEOUT_S", "SensorFrame",
+           "MissionProgress", "Snapshot"]
 
 Vec3 = tuple[float, float, float]
 
@@ -259,4 +259,5 @@ class Snapshot:
     saturated_fraction: float
     system_status: int
     fence: tuple[bool, bool]
-    estimator_status: "EstimatorStatus | None" = None   # None: the estimator has none
+    estimator_status: "EstimatorStatus | None" = None   # None: none (not asked for, the
+    # estimator not initialised, or one without innovation gates)

@@ -69,7 +69,6 @@ STREAMS = {
                                                                    s.mission_mode),
     "NAMED_VALUE_FLOAT": _cycle_stats,
     "ESTIMATOR_STATUS": lambda mav, s, p: None if s.estimator_status is None
-        or not s.estimator_status.attitude       # (not before its initialisation)
         else telemetry.estimator_status(mav, s.estimator_status),
     "AUTOPILOT_VERSION": lambda mav, s, p: telemetry.autopilot_version(mav, p.system_id),
 }
@@ -102,11 +101,12 @@ class TelemetryPublisher:
         return msg if isinstance(msg, list) else [msg]
 
     def publish(self, time_s: float, progress: MissionProgress,
-                snapshot: Callable[[], Snapshot]) -> list:
+                snapshot: Callable[..., Snapshot]) -> list:
         """The messages due at `time_s` [s, simulated]: the streams due on the simulated
         clock, each mission item reached, and MISSION_CURRENT whenever its item or state
-        changes. `snapshot()` is taken only when a stream is due (at 25 Hz and less, most
-        frames have none: it costs about 20 us)."""
+        changes. `snapshot(estimator_status=...)` is taken only when a stream is due (at
+        25 Hz and less, most frames have none: it costs about 20 us), and with the
+        estimator's status only when ESTIMATOR_STATUS is (0.5 Hz: about 8 us more)."""
         out = [self.missions.item_reached(seq) for seq in progress.reached]
         due = self.schedule.due(time_s)
         if progress.seq is not None and progress.seq != self._last_seq:
@@ -118,7 +118,7 @@ class TelemetryPublisher:
             self._last_mission_status = status
             due.append("MISSION_CURRENT")
         if due:
-            snap = snapshot()
+            snap = snapshot(estimator_status="ESTIMATOR_STATUS" in due)
             for name in dict.fromkeys(due):
                 out += self.build(name, snap)
         return out

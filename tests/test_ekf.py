@@ -343,7 +343,7 @@ def test_the_status_says_so_when_the_filter_is_told_the_wrong_sensors():
         fly_with_sensors("rtk", seed=0, duration_s=30.0, control_on_truth=True,
                          estimator=load_estimator_config(tuning=tuning),
                          observer=lambda t, sim, est: statuses.append(est.status()))
-        ready = [s for s in statuses[round(10.0 / 0.004):]]     # from 10 s on
+        ready = statuses[round(10.0 / 0.004):]     # from 10 s on (a status every frame)
         refused[tuning] = sum(s.gps_refused for s in ready) / len(ready)
     # THEN told the right sensors its newest fix is refused almost never, and told the
     # wrong ones much of the time: what a ground station shows its user as GPS_GLITCH

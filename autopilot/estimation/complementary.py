@@ -249,7 +249,8 @@ class ComplementaryEstimator:
         return (0.0, 0.0, 0.0)
 
     def status(self) -> None:
-        """No innovation test ratios: no gates (telemetry sends no ESTIMATOR_STATUS)."""
+        """No innovation test ratios: no gates (telemetry sends no ESTIMATOR_STATUS; the
+        EKF's API)."""
         return None
 
     def sensor_health(self, t_s: float | None = None) -> SensorHealth:

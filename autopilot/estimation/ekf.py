@@ -636,14 +636,13 @@ class Ekf:
                 and t - self._last_position_fusion_s < self.config.gps_reset_timeout_s
                 and all(map(math.isfinite, (*self._p, *self._v))))
 
-    def status(self) -> EstimatorStatus:
+    def status(self) -> EstimatorStatus | None:
         """The innovation test ratios and what is fit to fly on, now (ESTIMATOR_STATUS:
-        a ground station is to tell its user of a ratio above 1, a measurement refused)."""
-        t = self._time_s if self._time_s is not None else 0.0
-        st = self.stats
+        a ground station is to tell its user of a ratio above 1, a measurement refused);
+        None before the filter is initialised (nothing fused yet)."""
         if not self.initialised:
-            return EstimatorStatus(t, False, False, False, False, 0.0, 0.0, 0.0, 0.0,
-                                   math.nan, math.nan)
+            return None
+        t, st = self._time_s, self.stats
         used = [st[k].last_accepted_s for k in ("baro", "gps_vpos")]
         height_used_s = max((u for u in used if u is not None), default=None)
         vertical = (height_used_s is not None
